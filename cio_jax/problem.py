@@ -1,0 +1,79 @@
+"""Character + horizon + tasks → a `BandedLeastSquares` problem; solve N tasks at once.
+
+Steps S = T + 1 (T = `horizon`). Terms (width, steps they start at):
+    initial   (2, {0})            soft initial pose and velocity
+    dynamics  (3, {0 … T−2})      physics at t = 1 … T−1 (uses q^{t−1}, q^t, q^{t+1}, f^t)
+    step      (1, {0 … T})        force, joint-limit, posture and memory regularisers
+    final     (2, {T−1})          goal position, heading, final velocity
+so the Gauss–Newton Hessian is block-banded with bandwidth 2.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cio_jax import costs, solver, trajectory
+from cio_jax.character import Character
+from cio_jax.costs import CostParams, CostWeights, TaskData
+from cio_jax.trajectory import Trajectory
+
+
+def make_problem(ch: Character, horizon: int, n_memory: int = 0) -> solver.BandedLeastSquares:
+    """The trajectory optimisation problem of `ch` over T = `horizon` steps."""
+    if not isinstance(horizon, int) or horizon < 2:
+        raise ValueError(f"horizon: must be an integer >= 2 steps, got {horizon!r}")
+    if not isinstance(n_memory, int) or n_memory < 0:
+        raise ValueError(f"n_memory: must be an integer >= 0, got {n_memory!r}")
+    T, nv, nf = horizon, ch.nv, 3 * ch.n_contacts
+    n = trajectory.tangent_size(ch, n_memory)
+    q_only = np.zeros(n, bool)
+    q_only[:nv] = True
+    q_and_f = q_only.copy()
+    q_and_f[nv:nv + nf] = True
+    terms = (
+        solver.WindowTerm("initial", 2, (0,), functools.partial(costs.initial_residual, ch),
+                          np.stack([q_only, q_only])),
+        solver.WindowTerm("dynamics", 3, tuple(range(T - 1)), functools.partial(costs.dynamics_residual, ch),
+                          np.stack([q_only, q_and_f, q_only])),
+        solver.WindowTerm("step", 1, tuple(range(T + 1)), functools.partial(costs.step_residual, ch)),
+        solver.WindowTerm("final", 2, (T - 1,), functools.partial(costs.final_residual, ch),
+                          np.stack([q_only, q_only])),
+    )
+    return solver.BandedLeastSquares(
+        n_steps=T + 1,
+        tangent_size=n,
+        retract=functools.partial(trajectory.retract, ch),
+        terms=terms,
+    )
+
+
+def continuation(iteration: int, start: float, ramp_iterations: int) -> float:
+    """Physics scale: geometric ramp from `start` to 1 over `ramp_iterations` (ours)."""
+    if ramp_iterations <= 0 or start >= 1.0:
+        return 1.0
+    return float(min(1.0, start ** max(0.0, 1.0 - iteration / ramp_iterations)))
+
+
+def batched_iterate(problem: solver.BandedLeastSquares):
+    """jit(vmap(iterate)) over tasks: (state[N], tasks[N], weights, scale) → state[N]."""
+
+    def one(state, task, weights, scale):
+        return solver.iterate(problem, state, CostParams(task, weights, scale))
+
+    return jax.jit(jax.vmap(one, in_axes=(0, 0, None, None)))
+
+
+def batched_init(problem: solver.BandedLeastSquares):
+    def one(x, task, weights, scale, mu):
+        return solver.init(problem, x, CostParams(task, weights, scale), mu)
+
+    return jax.jit(jax.vmap(one, in_axes=(0, 0, None, None, None)))
+
+
+def initial_trajectories(ch: Character, tasks: TaskData, horizon: int, n_memory: int = 0) -> Trajectory:
+    """Trivial initialisation for every task: stand still at q_init, no forces."""
+    return jax.vmap(lambda q: trajectory.standing(ch, q, horizon, n_memory))(tasks.q_init)

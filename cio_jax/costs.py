@@ -11,8 +11,12 @@ Physics (soft, scaled by the continuation factor `physics_scale` ∈ (0, 1]):
     complementarity  max(d_c, 0) · f_c / m g      force only where there is contact
     friction  max(‖f_t‖ − μ f_n, 0), max(−f_n, 0)  friction cone, unilateral
     slip      max(f_n, 0)/m g · v_c,xy           no sliding under load
+    scuff     max(1 − d_c/4 cm, 0) · v_c,xy      (ours) no gliding along the ground
+                                                 unloaded either: a foot moves by lifting
 Effort and regularisation: torque τ_act, force f_c, joint limits, acceleration,
-root height and uprightness (posture), memory r.
+root height and uprightness (posture), memory r; progress (ours): the root stays near
+start + (t/T)(goal − start), which spreads the motion over the horizon instead of a lunge
+at the end.
 Task: root position at the goal (horizontal or 3D) and heading at the final step, the
 final velocity small; soft initial conditions (pose and velocity) at the first step.
 """
@@ -30,6 +34,9 @@ from cio_jax.character import Character
 from cio_jax.trajectory import Trajectory
 
 
+SCUFF_HEIGHT = 0.04  # m: below this a contact point should not glide horizontally
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class CostWeights:
@@ -42,14 +49,16 @@ class CostWeights:
     complementarity: float = 1e4
     friction: float = 1e3
     slip: float = 1e2
+    scuff: float = 1.0
     force: float = 1e-3
     limits: float = 1e3
     acceleration: float = 1e-4
-    height: float = 1.0
-    upright: float = 1.0
+    height: float = 10.0
+    upright: float = 10.0
+    progress: float = 10.0
     goal: float = 1e3
     heading: float = 1e2
-    final_velocity: float = 1.0
+    final_velocity: float = 10.0
     initial: float = 1e4
     memory: float = 1e-2
 
@@ -91,7 +100,7 @@ def heading_of(rot) -> jax.Array:
     return jnp.arctan2(rot[1, 0], rot[0, 0])
 
 
-def dynamics_residual(ch: Character, window: Trajectory, p: CostParams) -> jax.Array:
+def dynamics_residual(ch: Character, window: Trajectory, t, p: CostParams) -> jax.Array:
     """Physics, contact and effort residuals at the middle step t of (t−1, t, t+1)."""
     w, s = p.weights, p.physics_scale
     mg, mgh = _scales(ch)
@@ -122,12 +131,15 @@ def dynamics_residual(ch: Character, window: Trajectory, p: CostParams) -> jax.A
             jnp.sqrt(w.friction * s) * jnp.maximum(ft - mu * fn, 0.0),
             jnp.sqrt(w.friction * s) * jnp.maximum(-fn, 0.0),
             jnp.sqrt(w.slip * s) * (jnp.maximum(fn, 0.0)[:, None] * point_vel[:, :2]).reshape(-1),
+            jnp.sqrt(w.scuff * s) * (jnp.maximum(1.0 - height / SCUFF_HEIGHT, 0.0)[:, None]
+                                     * point_vel[:, :2]).reshape(-1),
         ]
     return jnp.concatenate(parts)
 
 
-def step_residual(ch: Character, window: Trajectory, p: CostParams) -> jax.Array:
-    """Per-step regularisers of one step: forces, joint limits, posture, memory."""
+def step_residual(ch: Character, horizon: int, window: Trajectory, t, p: CostParams) -> jax.Array:
+    """Per-step regularisers of step t: forces, joint limits, posture, memory, and
+    (ours) progress: the root near the straight line from start to goal at t/T."""
     w = p.weights
     mg, _ = _scales(ch)
     q = window.q[0]
@@ -135,8 +147,13 @@ def step_residual(ch: Character, window: Trajectory, p: CostParams) -> jax.Array
     pos, rot = root_pose(ch, d)
     lim = ch.limited_range
     ql = q[ch.limited_qpos]
+    start, _ = root_pose(ch, physics.forward_kinematics(ch, p.task.q_init))
+    frac = t / horizon
+    axes = 2 if ch.spec.goal_space == "horizontal" else 3
+    along = start + frac * (p.task.goal - start)
     parts = [
         jnp.sqrt(w.force) * window.f[0].reshape(-1) / mg,
+        jnp.sqrt(w.progress) * (pos[:axes] - along[:axes]),
         jnp.sqrt(w.limits) * (jnp.maximum(ql - lim[:, 1], 0.0) + jnp.maximum(lim[:, 0] - ql, 0.0)),
         jnp.sqrt(w.height) * (pos[2:3] - ch.standing_height) / ch.standing_height,
         jnp.sqrt(w.upright) * rot[:2, 2],
@@ -145,7 +162,7 @@ def step_residual(ch: Character, window: Trajectory, p: CostParams) -> jax.Array
     return jnp.concatenate(parts)
 
 
-def initial_residual(ch: Character, window: Trajectory, p: CostParams) -> jax.Array:
+def initial_residual(ch: Character, window: Trajectory, t, p: CostParams) -> jax.Array:
     """Soft initial conditions on steps (0, 1): pose q^0 and velocity v^0."""
     w, task = p.weights, p.task
     v0 = configuration.difference(ch, window.q[0], window.q[1]) / ch.dt
@@ -155,7 +172,7 @@ def initial_residual(ch: Character, window: Trajectory, p: CostParams) -> jax.Ar
     ])
 
 
-def final_residual(ch: Character, window: Trajectory, p: CostParams) -> jax.Array:
+def final_residual(ch: Character, window: Trajectory, t, p: CostParams) -> jax.Array:
     """Task at the last step T (window T−1, T): goal position, heading, rest."""
     w, task = p.weights, p.task
     d = physics.forward_kinematics(ch, window.q[1])

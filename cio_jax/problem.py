@@ -39,7 +39,7 @@ def make_problem(ch: Character, horizon: int, n_memory: int = 0) -> solver.Bande
                           np.stack([q_only, q_only])),
         solver.WindowTerm("dynamics", 3, tuple(range(T - 1)), functools.partial(costs.dynamics_residual, ch),
                           np.stack([q_only, q_and_f, q_only])),
-        solver.WindowTerm("step", 1, tuple(range(T + 1)), functools.partial(costs.step_residual, ch)),
+        solver.WindowTerm("step", 1, tuple(range(T + 1)), functools.partial(costs.step_residual, ch, T)),
         solver.WindowTerm("final", 2, (T - 1,), functools.partial(costs.final_residual, ch),
                           np.stack([q_only, q_only])),
     )
@@ -77,3 +77,41 @@ def batched_init(problem: solver.BandedLeastSquares):
 def initial_trajectories(ch: Character, tasks: TaskData, horizon: int, n_memory: int = 0) -> Trajectory:
     """Trivial initialisation for every task: stand still at q_init, no forces."""
     return jax.vmap(lambda q: trajectory.standing(ch, q, horizon, n_memory))(tasks.q_init)
+
+
+@functools.lru_cache(maxsize=16)
+def compiled_steps(problem: solver.BandedLeastSquares):
+    """(init, iterate) for a batch of tasks, jitted once per problem."""
+    return batched_init(problem), batched_iterate(problem)
+
+
+def optimize_tasks(problem: solver.BandedLeastSquares, ch: Character, tasks: TaskData,
+                   weights: CostWeights = CostWeights(), iterations: int = 100,
+                   continuation_start: float = 1.0, ramp_iterations: int = 0, mu0: float = 1e-2,
+                   x0: Trajectory | None = None, callback=None) -> solver.SolverState:
+    """Optimise all tasks at once from the trivial initialisation (or `x0`).
+
+    Each iteration is one call of the compiled, vmapped LM step. `callback(k, state,
+    physics_scale)` runs after iteration k (progress, logging); a non-finite cost stops
+    the run with an error naming the iteration and the tasks.
+    """
+    weights.validate()
+    if not isinstance(iterations, int) or iterations < 0:
+        raise ValueError(f"iterations: must be an integer >= 0, got {iterations!r}")
+    horizon = problem.n_steps - 1
+    if x0 is None:
+        x0 = initial_trajectories(ch, tasks, horizon, int(problem.tangent_size - trajectory.tangent_size(ch, 0)))
+    init, step = compiled_steps(problem)
+    dtype = tasks.goal.dtype
+    scale0 = continuation(0, continuation_start, ramp_iterations)
+    state = init(x0, tasks, weights, jnp.asarray(scale0, dtype), jnp.asarray(mu0, dtype))
+    for k in range(iterations):
+        scale = continuation(k, continuation_start, ramp_iterations)
+        state = step(state, tasks, weights, jnp.asarray(scale, dtype))
+        bad = ~np.isfinite(np.asarray(state.cost))
+        if bad.any():
+            raise FloatingPointError(
+                f"non-finite cost at iteration {k} in tasks {np.flatnonzero(bad).tolist()}")
+        if callback is not None:
+            callback(k, state, scale)
+    return state

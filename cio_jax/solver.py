@@ -11,7 +11,9 @@ Each r_s depends on w consecutive steps only, so the Gauss–Newton Hessian Jᵀ
 block-banded with bandwidth b = max(w) − 1, and one iteration costs O(S) through the
 block-banded Cholesky in `banded.py`:
 
-    (JᵀJ + μ I) δ = −Jᵀ r,    X ← X ⊕ δ   if the cost decreases (μ ← μ/3), else μ ← 4μ.
+    (JᵀJ + μ D) δ = −Jᵀ r,    X ← X ⊕ δ   if the cost decreases (μ ← μ/3), else μ ← 4μ,
+
+with D = diag(JᵀJ) (Marquardt scaling).
 
 Jacobians are exact (forward-mode autodiff w.r.t. the tangent at δ = 0). `params` is any
 pytree the terms read (task data, weights, a policy); the solver passes it through, so
@@ -36,7 +38,8 @@ Step = Any
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class WindowTerm:
-    """r(window, params) [m] on windows X[s : s + width] for s in `starts`.
+    """r(window, s, params) [m] on windows X[s : s + width] for s in `starts` (s is passed
+    as an integer array, so terms may depend on time).
 
     `tangent_mask` [width, n] (bool, optional) marks the tangent entries the residual can
     depend on; the Jacobian is only propagated along those (a static sparsity pattern).
@@ -45,7 +48,7 @@ class WindowTerm:
     name: str
     width: int
     starts: tuple[int, ...]
-    fn: Callable[[Step, Params], jax.Array]
+    fn: Callable[[Step, jax.Array, Params], jax.Array]
     tangent_mask: np.ndarray | None = None
 
 
@@ -100,8 +103,9 @@ def _windows(x, starts: np.ndarray, width: int):
 
 
 def _term_residuals(problem, term, x, params):
-    windows = _windows(x, np.asarray(term.starts), term.width)
-    return jax.vmap(lambda w: term.fn(w, params))(windows)
+    starts = np.asarray(term.starts, np.int32)
+    windows = _windows(x, starts, term.width)
+    return jax.vmap(lambda w, s: term.fn(w, s, params))(windows, jnp.asarray(starts))
 
 
 def cost(problem: BandedLeastSquares, x, params) -> jax.Array:
@@ -116,7 +120,7 @@ def term_costs(problem: BandedLeastSquares, x, params) -> dict[str, jax.Array]:
     return {t.name: 0.5 * jnp.sum(_term_residuals(problem, t, x, params) ** 2) for t in problem.terms}
 
 
-def _window_jacobian(problem, term, window, params):
+def _window_jacobian(problem, term, window, start, params):
     """Residual [m] and its Jacobian [m, width, n] w.r.t. the window's tangent at 0."""
     n, w = problem.tangent_size, term.width
     mask = np.ones((w, n), bool) if term.tangent_mask is None else np.asarray(term.tangent_mask, bool)
@@ -126,7 +130,7 @@ def _window_jacobian(problem, term, window, params):
     def residual(reduced):
         delta = jnp.zeros(w * n, dtype).at[active].set(reduced).reshape(w, n)
         moved = jax.vmap(problem.retract)(window, delta)
-        return term.fn(moved, params)
+        return term.fn(moved, start, params)
 
     zero = jnp.zeros(active.size, dtype)
     r = residual(zero)
@@ -145,7 +149,7 @@ def linearize(problem: BandedLeastSquares, x, params) -> Linearization:
     for term in problem.terms:
         starts = np.asarray(term.starts, np.int32)
         windows = _windows(x, starts, term.width)
-        r, jac = jax.vmap(lambda w: _window_jacobian(problem, term, w, params))(windows)
+        r, jac = jax.vmap(lambda w, s: _window_jacobian(problem, term, w, s, params))(windows, jnp.asarray(starts))
         total = total + 0.5 * jnp.sum(r**2)
         g = jnp.einsum("kmin,km->kin", jac, r)  # [K, w, n]
         for i in range(term.width):
@@ -166,19 +170,41 @@ def init(problem: BandedLeastSquares, x, params, mu: float = 1e-2) -> SolverStat
                        accepted=jnp.asarray(True))
 
 
-def iterate(problem: BandedLeastSquares, state: SolverState, params,
+def _damped(hessian: banded.BandedMatrix, mu) -> banded.BandedMatrix:
+    """JᵀJ + μ (diag(JᵀJ) + ε): Marquardt's scale-invariant damping (forces in N and
+    angles in rad are damped alike)."""
+    blocks = hessian.blocks
+    diag = jnp.diagonal(blocks[:, 0], axis1=-2, axis2=-1)  # [S, n]
+    scale = diag + 1e-6 * jnp.max(diag) + 1e-12
+    eye = jnp.eye(blocks.shape[-1], dtype=blocks.dtype)
+    return banded.BandedMatrix(blocks.at[:, 0].add(mu * scale[:, :, None] * eye))
+
+
+def iterate(problem: BandedLeastSquares, state: SolverState, params, trials: int = 3,
             mu_min: float = 1e-8, mu_max: float = 1e8) -> SolverState:
-    """One Levenberg–Marquardt iteration (one task; vmap for a batch)."""
+    """One Levenberg–Marquardt iteration (one task; vmap for a batch).
+
+    One linearisation, then `trials` damped solves with μ, 4μ, 16μ, …: the first that
+    lowers the cost is taken (solves and cost evaluations are cheap next to the
+    Jacobian), μ ← μ/3 after it; if none does, x stays and μ ← 4^trials μ."""
     lin = linearize(problem, state.x, params)
-    factor = banded.cholesky(banded.add_diagonal(lin.hessian, state.mu))
-    delta = -banded.solve(factor, lin.gradient)
-    x_new = retract_all(problem, state.x, delta)
-    c_new = cost(problem, x_new, params)
-    ok = jnp.isfinite(c_new) & (c_new < lin.cost)
-    x = jax.tree.map(lambda a, b: jnp.where(ok, a, b), x_new, state.x)
-    mu = jnp.clip(jnp.where(ok, state.mu / 3.0, state.mu * 4.0), mu_min, mu_max)
-    return SolverState(x=x, cost=jnp.where(ok, c_new, lin.cost), mu=mu,
-                       gradient_norm=jnp.sqrt(jnp.sum(lin.gradient**2)), accepted=ok)
+
+    def trial(carry, k):
+        x, c, mu_next, done = carry
+        mu_k = state.mu * 4.0**k
+        factor = banded.cholesky(_damped(lin.hessian, mu_k))
+        delta = -banded.solve(factor, lin.gradient)
+        x_new = retract_all(problem, state.x, delta)
+        c_new = cost(problem, x_new, params)
+        take = (~done) & jnp.isfinite(c_new) & (c_new < lin.cost)
+        x = jax.tree.map(lambda a, b: jnp.where(take, a, b), x_new, x)
+        return (x, jnp.where(take, c_new, c), jnp.where(take, mu_k / 3.0, mu_next), done | take), None
+
+    # a scan, not a Python loop: one copy of the cost graph to compile
+    carry = (state.x, lin.cost, state.mu * 4.0**trials, jnp.asarray(False))
+    (x, c, mu_next, done), _ = jax.lax.scan(trial, carry, jnp.arange(trials, dtype=lin.cost.dtype))
+    return SolverState(x=x, cost=c, mu=jnp.clip(mu_next, mu_min, mu_max),
+                       gradient_norm=jnp.sqrt(jnp.sum(lin.gradient**2)), accepted=done)
 
 
 def hessian_factor(problem: BandedLeastSquares, x, params, mu: float = 1e-8) -> banded.BandedCholesky:

@@ -1,0 +1,50 @@
+"""Shared test setup: float64, a persistent compilation cache, and the test characters.
+
+JAX compile time dominates this suite (jacfwd through MJX costs 10–60 s per function on
+a small CPU), so characters are loaded once per session and compiled functions are
+shared through module-scoped fixtures; the persistent cache makes re-runs cheap. Set
+CIO_JAX_JIT_CACHE to point the cache elsewhere (e.g. an empty folder, to time a cold run).
+"""
+
+import os
+import pathlib
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+jax.config.update(
+    "jax_compilation_cache_dir",
+    os.environ.get("CIO_JAX_JIT_CACHE", os.path.expanduser("~/.cache/cio_jax/jit")),
+)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+import pytest  # noqa: E402
+
+from cio_jax.character import CharacterSpec, ContactPoint, load_character  # noqa: E402
+from cio_jax.characters import BIPED, SWIMMER  # noqa: E402
+
+MODELS = pathlib.Path(__file__).parent / "models"
+
+# The tiny solver-test character: free root, two hinged legs, one contact site per foot.
+HOPPER = CharacterSpec(
+    xml=str(MODELS / "hopper3d.xml"),
+    root_joints=("root",),
+    contact_points=(ContactPoint("foot_l", site="foot_l"), ContactPoint("foot_r", site="foot_r")),
+    friction=1.0,
+    goal_space="horizontal",
+)
+
+
+@pytest.fixture(scope="session")
+def biped():
+    return load_character(BIPED)
+
+
+@pytest.fixture(scope="session")
+def swimmer():
+    return load_character(SWIMMER)
+
+
+@pytest.fixture(scope="session")
+def hopper():
+    return load_character(HOPPER)

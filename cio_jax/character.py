@@ -90,6 +90,7 @@ class Character:
     limited_range: np.ndarray  # [L, 2]
     total_mass: float
     standing_height: float  # root body height in the reference pose
+    length_scale: float  # h in the torque unit m g h: standing height, or half the model extent if floating
 
     @property
     def nq(self) -> int:
@@ -265,4 +266,5 @@ def load_character(spec: CharacterSpec, timestep: float | None = None) -> Charac
         limited_range=np.asarray(lim_rng, dtype=np.float64).reshape(-1, 2),
         total_mass=float(np.sum(model.body_mass)),
         standing_height=standing_height,
+        length_scale=standing_height if standing_height > 0.05 else 0.5 * float(model.stat.extent),
     )

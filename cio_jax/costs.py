@@ -2,7 +2,7 @@
 
 Every term is `√w · φ(X)` with φ a feature of a few neighbouring steps, so the cost
 C = ½ Σ ‖√w φ‖² has the Gauss–Newton Hessian Σ φ_Xᵀ w φ_X. Forces are measured in units
-of body weight m g, torques in m g h (h = standing root height), lengths in m,
+of body weight m g, torques in m g h (h = standing root height, or half the model's extent for floating characters), lengths in m,
 velocities in m/s: weights are then comparable across characters.
 
 Physics (soft, scaled by the continuation factor `physics_scale` ∈ (0, 1]):
@@ -48,13 +48,13 @@ class CostWeights:
     penetration: float = 1e4
     complementarity: float = 1e4
     friction: float = 1e3
-    slip: float = 1e2
-    scuff: float = 1.0
+    slip: float = 1e3
+    scuff: float = 30.0
     force: float = 1e-3
     limits: float = 1e3
-    acceleration: float = 1e-4
+    acceleration: float = 3e-2
     height: float = 10.0
-    upright: float = 10.0
+    upright: float = 30.0
     progress: float = 10.0
     goal: float = 1e3
     heading: float = 1e2
@@ -87,7 +87,7 @@ class CostParams(NamedTuple):
 
 def _scales(ch: Character):
     mg = ch.total_mass * 9.81
-    return mg, mg * ch.standing_height
+    return mg, mg * ch.length_scale
 
 
 def root_pose(ch: Character, d) -> tuple[jax.Array, jax.Array]:
@@ -109,8 +109,7 @@ def dynamics_residual(ch: Character, window: Trajectory, t, p: CostParams) -> ja
     v_next = configuration.difference(ch, q1, q2) / ch.dt
     acc = (v_next - v_prev) / ch.dt
     f = window.f[1]
-    ph = physics.step_physics(ch, q1, v_prev, acc, f)
-    tau = ph.tau
+    tau, contact_pos, point_vel = physics.step_features(ch, q1, v_prev, acc, f, v_next)
     root = tau[ch.root_dofs]
     root_scale = jnp.where(jnp.arange(root.shape[0]) < 3, mg, mgh) if root.shape[0] == 6 else mg
     parts = [
@@ -120,10 +119,9 @@ def dynamics_residual(ch: Character, window: Trajectory, t, p: CostParams) -> ja
         jnp.sqrt(w.acceleration) * acc * ch.dt,
     ]
     if ch.n_contacts:
-        height = ph.contact_pos[:, 2]
+        height = contact_pos[:, 2]
         fn = f[:, 2] / mg
         ft = jnp.sqrt(jnp.sum(f[:, :2] ** 2, axis=1) + 1e-12) / mg
-        point_vel = jnp.einsum("cvk,v->ck", ph.contact_jac, v_next)
         mu = ch.spec.friction
         parts += [
             jnp.sqrt(w.penetration * s) * jnp.minimum(height, 0.0),
@@ -155,7 +153,7 @@ def step_residual(ch: Character, horizon: int, window: Trajectory, t, p: CostPar
         jnp.sqrt(w.force) * window.f[0].reshape(-1) / mg,
         jnp.sqrt(w.progress) * (pos[:axes] - along[:axes]),
         jnp.sqrt(w.limits) * (jnp.maximum(ql - lim[:, 1], 0.0) + jnp.maximum(lim[:, 0] - ql, 0.0)),
-        jnp.sqrt(w.height) * (pos[2:3] - ch.standing_height) / ch.standing_height,
+        jnp.sqrt(w.height) * (pos[2:3] - ch.standing_height) / ch.length_scale,
         jnp.sqrt(w.upright) * rot[:2, 2],
         jnp.sqrt(w.memory) * window.r[0],
     ]

@@ -5,6 +5,7 @@ For one task with S = T + 1 steps (physics acts at t = 1 … T−1):
     heading_error_deg    |heading(T) − goal heading| (walkers)
     root_force_ratio     RMS_t ‖τ_root,lin‖ / (m g)
     root_torque_ratio    RMS_t ‖τ_root,ang‖ / (m g h),  h = standing root height
+                         (floating characters: half the model extent)
     max_penetration      m, deepest contact point below the ground
     distant_force_fraction   share of Σ‖f‖ applied at points more than 2 cm above ground
     friction_violation_fraction  share of Σ‖f‖ at points outside the friction cone
@@ -60,7 +61,7 @@ def task_metrics(ch: Character, x: Trajectory, task: TaskData) -> dict[str, Any]
     """Metrics of one task's trajectory (unbatched arrays)."""
     tau, contact, root_pos, root_rot = (np.asarray(a) for a in _evaluate(ch, x))
     mg = ch.total_mass * 9.81
-    mgh = mg * ch.standing_height
+    mgh = mg * ch.length_scale
     walker = ch.spec.goal_space == "horizontal"
     goal = np.asarray(task.goal)
     if walker:

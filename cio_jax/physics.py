@@ -16,6 +16,7 @@ no-slip terms in `costs.py`.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -80,3 +81,43 @@ def step_physics(ch: Character, q, qvel, qacc, f) -> StepPhysics:
         pos = jnp.zeros((0, 3), q.dtype)
         jac = jnp.zeros((0, ch.nv, 3), q.dtype)
     return StepPhysics(tau=tau, contact_pos=pos, contact_jac=jac, data=d)
+
+
+def _features(ch: Character, q, qvel, qacc, f, v_next):
+    ph = step_physics(ch, q, qvel, qacc, f)
+    point_vel = jnp.einsum("cvk,v->ck", ph.contact_jac, v_next)
+    return ph.tau, ph.contact_pos, point_vel
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def step_features(ch: Character, q, qvel, qacc, f, v_next):
+    """(τ [nv], contact positions [C, 3], contact point velocities J_cᵀ v_next [C, 3]).
+
+    Same values as `step_physics`, with a custom JVP that exploits the structure: τ is
+    linear in q̈ (∂τ/∂q̈ = M(q), from one composite-rigid-body pass) and in f
+    (∂τ/∂f = −J_cᵀ), the point velocities are linear in v_next. Only q (nq directions)
+    and q̇ (nv directions) are pushed through the recursive Newton–Euler pass, whatever
+    the number of tangents the caller asks for: a window Jacobian of 3 poses + forces
+    costs 2 nv + 1 directions instead of 3 nv + 3 C."""
+    return _features(ch, q, qvel, qacc, f, v_next)
+
+
+@step_features.defjvp
+def _step_features_jvp(ch, primals, tangents):
+    q, qvel, qacc, f, v_next = primals
+    dq, dqvel, dqacc, df, dv_next = tangents
+    out = _features(ch, q, qvel, qacc, f, v_next)
+    jac_q = jax.jacfwd(lambda x: _features(ch, x, qvel, qacc, f, v_next))(q)
+    jac_v = jax.jacfwd(lambda x: _features(ch, q, x, qacc, f, v_next)[0])(qvel)
+    m = ch.mjx_model
+    d = mjx.make_data(m).replace(qpos=q)
+    d = mjx_smooth.com_pos(m, mjx_smooth.kinematics(m, d))
+    mass = mjx.full_m(m, mjx_smooth.crb(m, d))
+    contact_jac = step_physics(ch, q, qvel, qacc, f).contact_jac if ch.n_contacts else None
+    dtau = jac_q[0] @ dq + jac_v @ dqvel + mass @ dqacc
+    dpos = jac_q[1] @ dq
+    dvel = jac_q[2] @ dq
+    if ch.n_contacts:
+        dtau = dtau - jnp.einsum("cvk,ck->v", contact_jac, df)
+        dvel = dvel + jnp.einsum("cvk,v->ck", contact_jac, dv_next)
+    return out, (dtau, dpos, dvel)

@@ -9,7 +9,7 @@ n_tasks: 16
 horizon: 40             # T steps of the model timestep (50 ms): 2 s
 distance: 1.0           # m from the start to each goal
 max_heading_offset_deg: 45.0
-iterations: 120         # Levenberg–Marquardt iterations (all tasks in one vmap)
+iterations: 150         # Levenberg–Marquardt iterations (all tasks in one vmap)
 mu0: 0.01               # initial Levenberg damping
 log_every: 10           # one progress line every this many iterations
 continuation:           # physics scale ramps geometrically from `start` to 1

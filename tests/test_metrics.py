@@ -123,3 +123,17 @@ def test_friction_violation_fraction_by_hand(stand):
     mags = np.linalg.norm(f[1:-1], axis=-1)
     assert m["friction_violation_fraction"] == pytest.approx(math.sqrt(5) * fz / mags.sum(), abs=1e-12)
     assert m["root_force_ratio"] > 0.01  # the extra tangential force is unbalanced
+
+
+def test_swimmer_metrics_are_finite(swimmer):
+    # Regression: the swimmer's root sits at z = 0 (standing_height = 0); the m g h torque
+    # unit must not divide by it (Character.length_scale). At rest in the reference pose nothing acts on the swimmer (zero gravity), so every
+    # scalar metric is a finite number (root ratios exactly 0).
+    ch = swimmer
+    x = trajectory.standing(ch, jnp.asarray(ch.reference_qpos), T)
+    task = TaskData(q_init=jnp.asarray(ch.reference_qpos), v_init=jnp.zeros(ch.nv),
+                    goal=jnp.array([0.3, 0.0, 0.4]), heading=jnp.asarray(0.0))
+    m = metrics.task_metrics(ch, x, task)
+    assert m["goal_distance"] == pytest.approx(0.5, abs=1e-12)
+    assert m["root_force_ratio"] == 0.0
+    assert m["root_torque_ratio"] == 0.0

@@ -21,7 +21,7 @@ import numpy as np
 from mujoco import mjx
 
 GoalSpace = Literal["horizontal", "3d"]
-_JOINT_TYPE_NAMES = {0: "free", 1: "ball", 2: "slide", 3: "hinge"}
+_PLURAL = {"body": "bodies"}
 
 
 class SpecError(ValueError):
@@ -122,7 +122,7 @@ def _lookup(model, obj, count, name, field, kind) -> int:
     if idx < 0:
         known = [n for n in _names(model, obj, count) if n]
         raise SpecError(
-            f"{field}: unknown {kind} {name!r}; the model's {kind}s are {known}"
+            f"{field}: unknown {kind} {name!r}; the model's {_PLURAL.get(kind, kind + 's')} are {known}"
         )
     return idx
 
@@ -194,7 +194,7 @@ def load_character(spec: CharacterSpec, timestep: float | None = None) -> Charac
     for i, cp in enumerate(spec.contact_points):
         field = f"contact_points[{i}] ({cp.name!r})"
         if cp.name in seen:
-            raise SpecError(f"{field}: duplicate contact point name")
+            raise SpecError(f"{field}: duplicate contact point name; names so far: {sorted(seen)}")
         seen.add(cp.name)
         if (cp.site is None) == (cp.body is None):
             raise SpecError(f"{field}: give exactly one of site= or body=")
@@ -215,11 +215,18 @@ def load_character(spec: CharacterSpec, timestep: float | None = None) -> Charac
         if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX:
             raise SpecError(
                 f"fluid_geoms: geom {g_name!r} is not a box; fluid segments are flat plates "
-                "and must be box geoms (normal along the thinnest axis)"
+                "and must be box geoms (normal along the thinnest axis); the model's box geoms are "
+                f"{[model.geom(i).name for i in range(model.ngeom) if model.geom_type[i] == mujoco.mjtGeom.mjGEOM_BOX]}"
             )
         fluid.append(g)
     if fluid and spec.medium_density == 0:
-        raise SpecError("medium_density: fluid_geoms are given but the density is 0")
+        raise SpecError("medium_density: fluid_geoms are given but the density is 0; give the "
+                        "medium's density in kg/m^3 (1000 water, 1.2 air)")
+    if fluid and (model.opt.density > 0 or model.opt.viscosity > 0):
+        raise SpecError(
+            "fluid_geoms: the MJCF also enables MuJoCo's own fluid model (option density="
+            f"{model.opt.density}, viscosity={model.opt.viscosity}); set both to 0 so fluid "
+            "forces are not counted twice")
 
     if spec.keyframe is None:
         qref = np.array(model.qpos0, dtype=np.float64)

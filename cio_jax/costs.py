@@ -28,6 +28,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from cio_jax import configuration, physics
 from cio_jax.character import Character
@@ -46,19 +47,20 @@ class CostWeights:
     root: float = 1e3
     torque: float = 1e-1
     penetration: float = 1e4
-    complementarity: float = 1e4
+    complementarity: float = 3e4
     friction: float = 1e3
     slip: float = 1e3
     scuff: float = 30.0
     force: float = 1e-3
     limits: float = 1e3
-    acceleration: float = 3e-2
+    acceleration: float = 1e-1
     height: float = 10.0
     upright: float = 30.0
     progress: float = 10.0
     goal: float = 1e3
     heading: float = 1e2
     final_velocity: float = 10.0
+    final_stance: float = 1e2
     initial: float = 1e4
     memory: float = 1e-2
 
@@ -90,6 +92,14 @@ def _scales(ch: Character):
     return mg, mg * ch.length_scale
 
 
+def rotational_dofs(ch: Character) -> np.ndarray:
+    """[nv] bool: the dof is a rotation (hinge, ball, angular part of a free joint)."""
+    m = ch.mj_model
+    jtype = m.jnt_type[m.dof_jntid]
+    first = m.jnt_dofadr[m.dof_jntid]
+    return (jtype == 3) | (jtype == 1) | ((jtype == 0) & (np.arange(m.nv) >= first + 3))
+
+
 def root_pose(ch: Character, d) -> tuple[jax.Array, jax.Array]:
     """Root body position [3] and rotation matrix [3, 3] from kinematics `d`."""
     return d.xpos[ch.root_body], d.xmat[ch.root_body]
@@ -111,7 +121,7 @@ def dynamics_residual(ch: Character, window: Trajectory, t, p: CostParams) -> ja
     f = window.f[1]
     tau, contact_pos, point_vel = physics.step_features(ch, q1, v_prev, acc, f, v_next)
     root = tau[ch.root_dofs]
-    root_scale = jnp.where(jnp.arange(root.shape[0]) < 3, mg, mgh) if root.shape[0] == 6 else mg
+    root_scale = np.where(rotational_dofs(ch)[ch.root_dofs], mgh, mg)
     parts = [
         jnp.sqrt(w.root * s) * root / root_scale,
         jnp.sqrt(w.root * s) * tau[ch.passive_dofs] / mgh,
@@ -171,11 +181,14 @@ def initial_residual(ch: Character, window: Trajectory, t, p: CostParams) -> jax
 
 
 def final_residual(ch: Character, window: Trajectory, t, p: CostParams) -> jax.Array:
-    """Task at the last step T (window T−1, T): goal position, heading, rest."""
+    """Task at the last step T (window T−1, T): goal position, heading, at rest, and
+    (ours) standing on its contact points (no physics acts on step T itself, so without
+    this a foot may float there)."""
     w, task = p.weights, p.task
     d = physics.forward_kinematics(ch, window.q[1])
     pos, rot = root_pose(ch, d)
     v = configuration.difference(ch, window.q[0], window.q[1]) / ch.dt
+    stance = jnp.sqrt(w.final_stance) * physics.contact_points(ch, d)[:, 2] if ch.n_contacts else jnp.zeros(0, pos.dtype)
     if ch.spec.goal_space == "horizontal":
         goal_err = pos[:2] - task.goal[:2]
         head = rot[:2, 0]
@@ -187,4 +200,5 @@ def final_residual(ch: Character, window: Trajectory, t, p: CostParams) -> jax.A
         jnp.sqrt(w.goal) * goal_err,
         head_err,
         jnp.sqrt(w.final_velocity) * v,
+        stance,
     ])

@@ -1,6 +1,7 @@
 """Lift and drag on flat plates (fins, wings), our own model in JAX.
 
-MJX ignores MuJoCo's ellipsoid fluid model, so we model each fluid segment (a box geom)
+MJX implements only MuJoCo's inertia-box fluid model (drag, no lift) and ignores the
+ellipsoid model, so we model each fluid segment (a box geom)
 as a flat plate with unit normal n (its thinnest axis) and area A (the product of its two
 longer full extents), moving with velocity v through still fluid of density ρ. With
 α the angle of attack (sin α = v̂·n), flat-plate theory gives
@@ -45,7 +46,8 @@ def plate_geometry(ch: Character) -> tuple[np.ndarray, np.ndarray]:
 
 
 def generalized_force(ch: Character, d: mjx.Data, qvel) -> jax.Array:
-    """Σ_g J_p(g)ᵀ F_g [nv]; `d` must hold the kinematics of the current pose."""
+    """Σ_g J_p(g)ᵀ F_g [nv]; `d` must hold the kinematics and com frames of the current
+    pose (`physics.forward_kinematics`, or any pass that ran `com_pos`)."""
     if ch.fluid_geom.size == 0:
         return jnp.zeros(ch.nv, dtype=qvel.dtype)
     axis, area = plate_geometry(ch)

@@ -14,6 +14,8 @@ For one task with S = T + 1 steps (physics acts at t = 1 … T−1):
     max_tilt_deg         max_t angle between the root's z axis and the vertical (walkers)
     swing_steps          per foot (body), the longest run of steps with all its points
                          above 2 cm
+    flight_steps         steps with every contact point above 2 cm (hops)
+    swings_disjoint      the feet's longest swings happen at different times (walking)
 Keys that do not apply to a character are None.
 """
 
@@ -27,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax import configuration, physics
+from cio_jax import configuration, costs, physics
 from cio_jax.character import Character
 from cio_jax.costs import TaskData
 from cio_jax.trajectory import Trajectory
@@ -49,12 +51,14 @@ def _evaluate(ch: Character, x: Trajectory):
     return ph.tau, contact, kin.xpos[:, ch.root_body], kin.xmat[:, ch.root_body]
 
 
-def _longest_run(mask: np.ndarray) -> int:
-    best = run = 0
-    for m in mask:
+def _longest_run(mask: np.ndarray) -> tuple[int, int]:
+    """(length, first step) of the longest run of True in `mask`."""
+    best, best_start, run = 0, -1, 0
+    for t, m in enumerate(mask):
         run = run + 1 if m else 0
-        best = max(best, run)
-    return best
+        if run > best:
+            best, best_start = run, t - run + 1
+    return best, best_start
 
 
 def task_metrics(ch: Character, x: Trajectory, task: TaskData) -> dict[str, Any]:
@@ -72,20 +76,21 @@ def task_metrics(ch: Character, x: Trajectory, task: TaskData) -> dict[str, Any]
     else:
         goal_distance = float(np.linalg.norm(root_pos[-1] - goal))
         heading_error = None
-    root = tau[:, ch.root_dofs]
-    free = root.shape[1] == 6
-    lin = root[:, :3] if free else root
+    rot = costs.rotational_dofs(ch)[ch.root_dofs]
+    lin, ang = tau[:, ch.root_dofs][:, ~rot], tau[:, ch.root_dofs][:, rot]
     out: dict[str, Any] = {
         "goal_distance": goal_distance,
         "heading_error_deg": heading_error,
         "root_force_ratio": float(np.sqrt(np.mean(np.sum(lin**2, axis=1))) / mg),
-        "root_torque_ratio": float(np.sqrt(np.mean(np.sum(root[:, 3:] ** 2, axis=1))) / mgh) if free else None,
+        "root_torque_ratio": float(np.sqrt(np.mean(np.sum(ang**2, axis=1))) / mgh) if ang.shape[1] else None,
         "max_penetration": None,
         "distant_force_fraction": None,
         "friction_violation_fraction": None,
         "min_height_ratio": float(root_pos[:, 2].min() / ch.standing_height) if walker else None,
         "max_tilt_deg": float(np.degrees(np.arccos(np.clip(root_rot[:, 2, 2], -1, 1))).max()) if walker else None,
         "swing_steps": None,
+        "flight_steps": None,
+        "swings_disjoint": None,
     }
     if ch.n_contacts:
         height = contact[..., 2]  # [S, C]
@@ -98,10 +103,13 @@ def task_metrics(ch: Character, x: Trajectory, task: TaskData) -> dict[str, Any]
         out["distant_force_fraction"] = float(mag[height[1:-1] > CONTACT_DISTANCE].sum() / total)
         out["friction_violation_fraction"] = float(mag[outside].sum() / total)
         names = [ch.mj_model.body(int(b)).name for b in ch.contact_body]
-        out["swing_steps"] = {
-            foot: _longest_run(np.all(height[:, [i for i, n in enumerate(names) if n == foot]] > CONTACT_DISTANCE, axis=1))
-            for foot in dict.fromkeys(names)
-        }
+        airborne = height > CONTACT_DISTANCE  # [S, C]
+        runs = {foot: _longest_run(np.all(airborne[:, [i for i, n in enumerate(names) if n == foot]], axis=1))
+                for foot in dict.fromkeys(names)}
+        intervals = [set(range(start, start + length)) for length, start in runs.values()]
+        out["swing_steps"] = {foot: length for foot, (length, _) in runs.items()}
+        out["flight_steps"] = int(np.all(airborne, axis=1).sum())
+        out["swings_disjoint"] = bool(all(not (a & b) for i, a in enumerate(intervals) for b in intervals[i + 1:]))
     return out
 
 
@@ -111,13 +119,15 @@ def batch_metrics(ch: Character, xs: Trajectory, tasks: TaskData) -> list[dict[s
 
 
 def passes(m: dict[str, Any], criteria: dict[str, Any]) -> bool:
-    """Does one task meet `criteria` ({metric: ("<=" | ">=", bound)}, plus "min_swing_steps")?"""
-    for key, (op, bound) in criteria.items():
+    """Does one task meet `criteria` ({metric: ("<=" | ">=", bound)}, plus "min_swing_steps":
+    every foot swings at least that many steps, the feet's longest swings disjoint)?"""
+    for key, rule in criteria.items():
         if key == "min_swing_steps":
             swings = m["swing_steps"] or {}
-            if not swings or min(swings.values()) < bound:
+            if not swings or min(swings.values()) < rule or not m["swings_disjoint"]:
                 return False
             continue
+        op, bound = rule
         value = m.get(key)
         if value is None:
             continue
@@ -130,7 +140,7 @@ def summarize(per_task: list[dict[str, Any]], criteria: dict[str, Any] | None = 
     """Mean, median and worst of each scalar metric, and how many tasks pass `criteria`."""
     summary: dict[str, Any] = {"n_tasks": len(per_task)}
     for key in per_task[0]:
-        vals = [m[key] for m in per_task if isinstance(m[key], (int, float))]
+        vals = [m[key] for m in per_task if isinstance(m[key], (int, float)) and not isinstance(m[key], bool)]
         if vals:
             summary[key] = {"mean": float(np.mean(vals)), "median": float(np.median(vals)),
                             "min": float(np.min(vals)), "max": float(np.max(vals))}

@@ -37,8 +37,10 @@ class StepPhysics(NamedTuple):
 
 
 def forward_kinematics(ch: Character, q) -> mjx.Data:
+    """Body and geom poses, and the com-based frames (`cdof`, `subtree_com`) that
+    `mjx.jac` needs."""
     d = mjx.make_data(ch.mjx_model).replace(qpos=q)
-    return mjx.kinematics(ch.mjx_model, d)
+    return mjx_smooth.com_pos(ch.mjx_model, mjx_smooth.kinematics(ch.mjx_model, d))
 
 
 def contact_points(ch: Character, d: mjx.Data) -> jax.Array:

@@ -11,6 +11,7 @@ so the Gauss–Newton Hessian is block-banded with bandwidth 2.
 from __future__ import annotations
 
 import functools
+import operator
 
 import jax
 import jax.numpy as jnp
@@ -22,12 +23,21 @@ from cio_jax.costs import CostParams, CostWeights, TaskData
 from cio_jax.trajectory import Trajectory
 
 
+def _integer(name: str, value, minimum: int) -> int:
+    try:
+        if isinstance(value, bool):
+            raise TypeError
+        value = operator.index(value)
+    except TypeError:
+        raise ValueError(f"{name}: must be an integer >= {minimum}, got {value!r}") from None
+    if value < minimum:
+        raise ValueError(f"{name}: must be an integer >= {minimum}, got {value!r}")
+    return value
+
+
 def make_problem(ch: Character, horizon: int, n_memory: int = 0) -> solver.BandedLeastSquares:
     """The trajectory optimisation problem of `ch` over T = `horizon` steps."""
-    if not isinstance(horizon, int) or horizon < 2:
-        raise ValueError(f"horizon: must be an integer >= 2 steps, got {horizon!r}")
-    if not isinstance(n_memory, int) or n_memory < 0:
-        raise ValueError(f"n_memory: must be an integer >= 0, got {n_memory!r}")
+    horizon, n_memory = _integer("horizon", horizon, 2), _integer("n_memory", n_memory, 0)
     T, nv, nf = horizon, ch.nv, 3 * ch.n_contacts
     n = trajectory.tangent_size(ch, n_memory)
     q_only = np.zeros(n, bool)

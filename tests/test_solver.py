@@ -267,8 +267,8 @@ def test_undamped_step_equals_dense_gauss_newton(setup, dense):
 def test_iterate_accepts_only_what_lowers_the_cost(setup, dense):
     # From x_rand the full Gauss–Newton step overshoots: dense arithmetic says the cost
     # rises, so one LM iteration with μ = 1e-12 (and its retries at a few times μ, still
-    # the Gauss–Newton step to ~1e-9)
-    # must reject and keep x (exactly), raising μ. With μ = 1e2 the step is a short
+    # the Gauss–Newton step to ~1e-9) must reject and keep x (exactly), raising μ.
+    # With μ = 1e2 the step is a short
     # scaled-gradient step: accepted, a descent direction, and the reported cost is
     # cost(x_new) (1e-12 relative: one summation order against another).
     jac, r = dense

@@ -83,6 +83,9 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     solve_s = time.perf_counter() - t_start
     progress.close()
 
+    np.savez(out_dir / "trajectories.npz", q=np.asarray(state.x.q), f=np.asarray(state.x.f),
+             r=np.asarray(state.x.r), goal=np.asarray(task_data.goal), heading=np.asarray(task_data.heading),
+             q_init=np.asarray(task_data.q_init), cost=np.asarray(state.cost), dt=ch.dt)
     criteria = {k: (tuple(v) if not isinstance(v, (int, float)) else v)
                 for k, v in OmegaConf.to_container(cfg.criteria).items()}
     per_task = metrics.batch_metrics(ch, state.x, task_data)
@@ -102,9 +105,6 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
                    "iteration_s": solve_s / cfg.iterations},
     }
     write_json(out_dir / "metrics.json", result)
-    np.savez(out_dir / "trajectories.npz", q=np.asarray(state.x.q), f=np.asarray(state.x.f),
-             r=np.asarray(state.x.r), goal=np.asarray(task_data.goal), heading=np.asarray(task_data.heading),
-             q_init=np.asarray(task_data.q_init), cost=np.asarray(state.cost), dt=ch.dt)
     if cfg.render.n_tasks > 0:
         frames = render.render_trajectories(ch, state.x.q, task_data.goal, cfg.render.n_tasks,
                                             cfg.render.width, cfg.render.height, forces=state.x.f)

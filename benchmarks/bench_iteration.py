@@ -277,67 +277,76 @@ def main(argv=None):
     ch = load_character(spec_by_name(args.character))
     Ns, Ts = GRIDS[args.grid]
     machine = _machine()
+    def write(rows, complete):
+        lin = _linear_check(rows)
+        result = {
+            "benchmark": "one batched LM iteration (float64)",
+            "character": args.character,
+            "grid": args.grid,
+            "complete": complete,
+            "repeats": args.repeats,
+            "ref_repeats": args.ref_repeats,
+            "warmup_iterations": args.warmup_iterations,
+            "jax": "problem.batched_iterate = jit(vmap(solver.iterate)), trials=3; compiled via .lower().compile()",
+            "reference": ("benchmarks/reference_c_fd.py: mj_inverse + mjd_inverseFD + finite differences, "
+                          f"scipy cholesky_banded, Python loop over tasks and windows, trials={args.ref_trials}"),
+            "per_task_step": "time / (N * T)",
+            "reference_threads": f"single Python thread, BLAS threads = {args.ref_blas_threads}",
+            "persistent_cache_dir": cache_dir,
+            "machine": machine,
+            "rows": rows,
+            "linear_in_T_check": lin,
+            "total_wall_s": time.perf_counter() - t_start,
+            "notes": [
+                "reference times marked * are measured on the first ref_max_tasks tasks and scaled "
+                "linearly by N / tasks (the reference is a sequential loop over tasks)",
+                "JAX iterate does 3 damped trials per iteration (all evaluated under lax.scan); the "
+                "reference does ref_trials; reference_3trials_est_ms adds the measured solve+cost "
+                "time twice more",
+                "jax_lower_s is tracing + lowering (never cached); jax_compile_s is XLA's compile, a "
+                "cache load when the persistent cache is warm (see jax_compile_cache)",
+                "the reference runs the tasks one after another in one thread; XLA uses all cores. A "
+                "task-parallel C implementation could divide the reference time by up to nproc",
+                "the reference is Python driving MuJoCo C: see reference_breakdown_ms_per_task and "
+                "reference_mjd_inverseFD_share for how much of it is C",
+            ],
+        }
+        out = pathlib.Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "iteration.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
+        table = _table(rows)
+        md = [f"# One LM iteration, {args.character}, float64 ({args.grid} grid)", "",
+              f"Machine: {machine['cpu']} × {machine['nproc']} ({machine['platform']}), "
+              f"jax {machine['jax']} on {machine['jax_backend']}, mujoco {machine['mujoco']}; "
+              "load average at start " + (", ".join(f"{x:.2f}" for x in machine["loadavg_at_start"])
+                                          if machine["loadavg_at_start"] else "n/a") + " (1, 5, 15 min).", "",
+              f"JAX: median of {args.repeats} runs of the compiled jit(vmap(iterate)) (trials=3). "
+              f"Reference: median of {args.ref_repeats} runs of the C+FD iteration (trials={args.ref_trials}); "
+              "* = timed on a subset of tasks and scaled linearly. Per task·step = time / (N T).", "",
+              table, ""]
+        if lin:
+            md.append(f"Linear in T (N = {lin['N']}): time(T=80)/time(T=40) = {lin['jax_T80_over_T40']:.2f} (JAX), "
+                      f"{lin['reference_T80_over_T40']:.2f} (reference); ideal 2 (81/41 = 1.98 in steps).")
+            md.append("")
+        (out / "iteration.md").write_text("\n".join(md))
+        return lin, table, md
+
     rows = []
     t_start = time.perf_counter()
-    for T in Ts:
-        for N in Ns:
-            row = run_case(ch, N, T, args, cache_dir)
-            rows.append(row)
-            print(f"N={N:3d} T={T:3d}: lower {row['jax_lower_s']:.1f} s + compile {row['jax_compile_s']:.1f} s "
-                  f"({row['jax_compile_cache']}), "
-                  f"JAX {row['jax_iteration_ms']:.2f} ms, reference {row['reference_iteration_ms']:.1f} ms"
-                  f"{' (scaled from %d tasks)' % row['reference_tasks_timed'] if row['reference_scaled_from_subset'] else ''}"
-                  f", ratio {row['ratio_reference_over_jax']:.1f}", flush=True)
-    lin = _linear_check(rows)
-    result = {
-        "benchmark": "one batched LM iteration (float64)",
-        "character": args.character,
-        "grid": args.grid,
-        "repeats": args.repeats,
-        "ref_repeats": args.ref_repeats,
-        "warmup_iterations": args.warmup_iterations,
-        "jax": "problem.batched_iterate = jit(vmap(solver.iterate)), trials=3; compiled via .lower().compile()",
-        "reference": ("benchmarks/reference_c_fd.py: mj_inverse + mjd_inverseFD + finite differences, "
-                      f"scipy cholesky_banded, Python loop over tasks and windows, trials={args.ref_trials}"),
-        "per_task_step": "time / (N * T)",
-        "reference_threads": f"single Python thread, BLAS threads = {args.ref_blas_threads}",
-        "persistent_cache_dir": cache_dir,
-        "machine": machine,
-        "rows": rows,
-        "linear_in_T_check": lin,
-        "total_wall_s": time.perf_counter() - t_start,
-        "notes": [
-            "reference times marked * are measured on the first ref_max_tasks tasks and scaled "
-            "linearly by N / tasks (the reference is a sequential loop over tasks)",
-            "JAX iterate does 3 damped trials per iteration (all evaluated under lax.scan); the "
-            "reference does ref_trials; reference_3trials_est_ms adds the measured solve+cost "
-            "time twice more",
-            "jax_lower_s is tracing + lowering (never cached); jax_compile_s is XLA's compile, a "
-            "cache load when the persistent cache is warm (see jax_compile_cache)",
-            "the reference runs the tasks one after another in one thread; XLA uses all cores. A "
-            "task-parallel C implementation could divide the reference time by up to nproc",
-            "the reference is Python driving MuJoCo C: see reference_breakdown_ms_per_task and "
-            "reference_mjd_inverseFD_share for how much of it is C",
-        ],
-    }
-    out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "iteration.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
-    table = _table(rows)
-    md = [f"# One LM iteration, {args.character}, float64 ({args.grid} grid)", "",
-          f"Machine: {machine['cpu']} × {machine['nproc']} ({machine['platform']}), "
-          f"jax {machine['jax']} on {machine['jax_backend']}, mujoco {machine['mujoco']}; "
-          "load average at start " + (", ".join(f"{x:.2f}" for x in machine["loadavg_at_start"])
-                                      if machine["loadavg_at_start"] else "n/a") + " (1, 5, 15 min).", "",
-          f"JAX: median of {args.repeats} runs of the compiled jit(vmap(iterate)) (trials=3). "
-          f"Reference: median of {args.ref_repeats} runs of the C+FD iteration (trials={args.ref_trials}); "
-          "* = timed on a subset of tasks and scaled linearly. Per task·step = time / (N T).", "",
-          table, ""]
-    if lin:
-        md.append(f"Linear in T (N = {lin['N']}): time(T=80)/time(T=40) = {lin['jax_T80_over_T40']:.2f} (JAX), "
-                  f"{lin['reference_T80_over_T40']:.2f} (reference); ideal 2 (81/41 = 1.98 in steps).")
-        md.append("")
-    (out / "iteration.md").write_text("\n".join(md))
+    # the linear-in-T pair (N = 32, T = 40 and 80) first, then T = 40, then the rest, so a
+    # run cut short still answers the main questions (results are written after each case)
+    cases = sorted(((N, T) for T in Ts for N in Ns),
+                   key=lambda c: (not (c[0] == 32 and c[1] in (40, 80)), c[1] != 40, c[1], c[0]))
+    for N, T in cases:
+        row = run_case(ch, N, T, args, cache_dir)
+        rows.append(row)
+        print(f"N={N:3d} T={T:3d}: lower {row['jax_lower_s']:.1f} s + compile {row['jax_compile_s']:.1f} s "
+              f"({row['jax_compile_cache']}), "
+              f"JAX {row['jax_iteration_ms']:.2f} ms, reference {row['reference_iteration_ms']:.1f} ms"
+              f"{' (scaled from %d tasks)' % row['reference_tasks_timed'] if row['reference_scaled_from_subset'] else ''}"
+              f", ratio {row['ratio_reference_over_jax']:.1f}", flush=True)
+        write(rows, False)  # keep partial results if the run is cut short
+    lin, table, md = write(rows, True)
     print()
     print(table)
     if lin:

@@ -424,21 +424,36 @@ def _final_kin(ctx: _Ctx, q, task):
     return np.concatenate([np.sqrt(w.goal) * goal_err, head_err])
 
 
+def _final_stance(ctx: _Ctx, q):
+    """sqrt(w.final_stance) · contact heights at q (rows after the final velocity)."""
+    if ctx.C == 0:
+        return np.zeros(0)
+    d = ctx.dp
+    d.qpos[:] = q
+    mujoco.mj_kinematics(ctx.m, d)
+    b = ctx.contact_body
+    pos = d.xpos[b] + np.einsum("cij,cj->ci", d.xmat[b].reshape(-1, 3, 3), ctx.contact_local)
+    return np.sqrt(ctx.w.final_stance) * pos[:, 2]
+
+
 def _final(ctx: _Ctx, q0, q1, task, n, with_jac: bool):
     w, nv, dt = ctx.w, ctx.nv, ctx.dt
     rk = _final_kin(ctx, q1, task)
     d01 = ctx.diff(q0, q1)
     cv = np.sqrt(w.final_velocity)
-    r = np.concatenate([rk, cv * d01 / dt])
+    rs = _final_stance(ctx, q1)
+    r = np.concatenate([rk, cv * d01 / dt, rs])
     if not with_jac:
         return r
     k = rk.shape[0]
-    jac = np.zeros((k + nv, 2, n))
+    jac = np.zeros((k + nv + rs.shape[0], 2, n))
     for i in range(nv):
-        jac[:k, 1, i] = (_final_kin(ctx, ctx.perturbed(q1, i), task) - rk) / FD_EPS
+        qp = ctx.perturbed(q1, i)
+        jac[:k, 1, i] = (_final_kin(ctx, qp, task) - rk) / FD_EPS
+        jac[k + nv:, 1, i] = (_final_stance(ctx, qp) - rs) / FD_EPS
     Da, Db = ctx.diff_jac(q0, q1, d01)
-    jac[k:, 0, :nv] = cv * Da / dt
-    jac[k:, 1, :nv] = cv * Db / dt
+    jac[k:k + nv, 0, :nv] = cv * Da / dt
+    jac[k:k + nv, 1, :nv] = cv * Db / dt
     return r, jac
 
 

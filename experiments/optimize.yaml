@@ -1,8 +1,8 @@
 # cio-optimize: batched contact-invariant trajectory optimisation.
 # Pick the character with `experiment=<name>` (files in experiments/experiment/).
 defaults:
+  - _self_              # base values first: the experiment file overrides them
   - experiment: biped
-  - _self_
 
 seed: 0
 n_tasks: 16

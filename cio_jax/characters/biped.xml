@@ -3,6 +3,9 @@
      box feet with heel and toe sites at the sole (the candidate contact points). -->
 <mujoco model="biped">
   <compiler angle="degree"/>
+  <visual>
+    <headlight ambient="0.45 0.45 0.45" diffuse="0.6 0.6 0.6" specular="0.1 0.1 0.1"/>
+  </visual>
   <option timestep="0.05" gravity="0 0 -9.81"/>
   <default>
     <joint armature="0.02" damping="0" limited="true"/>
@@ -11,7 +14,7 @@
     <site size="0.012" rgba="0.9 0.1 0.1 1"/>
   </default>
   <asset>
-    <texture name="grid" type="2d" builtin="checker" width="256" height="256" rgb1="0.35 0.4 0.45" rgb2="0.45 0.5 0.55"/>
+    <texture name="grid" type="2d" builtin="checker" width="256" height="256" rgb1="0.55 0.6 0.65" rgb2="0.7 0.75 0.8"/>
     <material name="grid" texture="grid" texrepeat="8 8"/>
   </asset>
   <worldbody>

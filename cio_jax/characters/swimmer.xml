@@ -4,6 +4,9 @@
      The fins are thin boxes: the fluid model treats each as a flat plate. -->
 <mujoco model="swimmer">
   <compiler angle="degree"/>
+  <visual>
+    <headlight ambient="0.45 0.45 0.45" diffuse="0.6 0.6 0.6" specular="0.1 0.1 0.1"/>
+  </visual>
   <option timestep="0.05" gravity="0 0 0" density="0"/>
   <default>
     <joint armature="0.002" damping="0" limited="true"/>

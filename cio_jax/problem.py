@@ -23,21 +23,21 @@ from cio_jax.costs import CostParams, CostWeights, TaskData
 from cio_jax.trajectory import Trajectory
 
 
-def _integer(name: str, value, minimum: int) -> int:
+def _integer(name: str, value, minimum: int, unit: str = "") -> int:
     try:
         if isinstance(value, bool):
             raise TypeError
         value = operator.index(value)
     except TypeError:
-        raise ValueError(f"{name}: must be an integer >= {minimum}, got {value!r}") from None
+        raise ValueError(f"{name}: must be an integer >= {minimum}{unit}, got {value!r}") from None
     if value < minimum:
-        raise ValueError(f"{name}: must be an integer >= {minimum}, got {value!r}")
+        raise ValueError(f"{name}: must be an integer >= {minimum}{unit}, got {value!r}")
     return value
 
 
 def make_problem(ch: Character, horizon: int, n_memory: int = 0) -> solver.BandedLeastSquares:
     """The trajectory optimisation problem of `ch` over T = `horizon` steps."""
-    horizon, n_memory = _integer("horizon", horizon, 2), _integer("n_memory", n_memory, 0)
+    horizon, n_memory = _integer("horizon", horizon, 2, " steps"), _integer("n_memory", n_memory, 0)
     T, nv, nf = horizon, ch.nv, 3 * ch.n_contacts
     n = trajectory.tangent_size(ch, n_memory)
     q_only = np.zeros(n, bool)

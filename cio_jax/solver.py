@@ -201,7 +201,9 @@ def iterate(problem: BandedLeastSquares, state: SolverState, params, trials: int
         return (x, jnp.where(take, c_new, c), jnp.where(take, mu_k / 3.0, mu_next), done | take), None
 
     # a scan, not a Python loop: one copy of the cost graph to compile
-    carry = (state.x, state.cost, state.mu * 4.0**trials, jnp.asarray(False))
+    # on rejection x stays: report its cost (the smaller of two summation orders, so the
+    # history never rises by a rounding unit; `state.cost` may be unset, i.e. inf)
+    carry = (state.x, jnp.minimum(state.cost, lin.cost), state.mu * 4.0**trials, jnp.asarray(False))
     (x, c, mu_next, done), _ = jax.lax.scan(trial, carry, jnp.arange(trials, dtype=lin.cost.dtype))
     return SolverState(x=x, cost=c, mu=jnp.clip(mu_next, mu_min, mu_max),
                        gradient_norm=jnp.sqrt(jnp.sum(lin.gradient**2)), accepted=done)

@@ -136,12 +136,9 @@ def test_generalized_force_matches_mj_jac(swimmer_states):
         assert o @ vv < 0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known trap (reported): physics.forward_kinematics runs mjx.kinematics only, which "
-    "leaves d.cdof = 0, so mjx.jac (and fluid.generalized_force) silently return zeros; "
-    "generalized_force needs com_pos as well, which its docstring does not say"))
 def test_generalized_force_with_forward_kinematics(swimmer_states):
-    # Same oracle and tolerance as above, with `d` from physics.forward_kinematics.
+    # Same oracle and tolerance as above, with `d` from physics.forward_kinematics
+    # (regression: it once ran mjx.kinematics only, leaving cdof = 0 and the force zero).
     ch, q, v = swimmer_states
     ours = np.asarray(jax.jit(lambda q, v: fluid.generalized_force(
         ch, physics.forward_kinematics(ch, q), v))(q[0], v[0]))

@@ -36,7 +36,7 @@ TERM_WEIGHTS = {
     "dynamics": {"root", "torque", "penetration", "complementarity", "friction", "slip", "scuff",
                  "acceleration"},
     "step": {"force", "progress", "limits", "height", "upright", "memory"},
-    "final": {"goal", "heading", "final_velocity"},
+    "final": {"goal", "heading", "final_velocity", "final_stance"},
 }
 # Contact heights where a cost term has a kink (min/max switch): FD must stay clear.
 HEIGHT_KINKS = (0.0, getattr(costs, "SCUFF_HEIGHT", 0.04))

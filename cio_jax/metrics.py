@@ -140,6 +140,8 @@ def summarize(per_task: list[dict[str, Any]], criteria: dict[str, Any] | None = 
     """Mean, median and worst of each scalar metric, and how many tasks pass `criteria`."""
     summary: dict[str, Any] = {"n_tasks": len(per_task)}
     for key in per_task[0]:
+        if key == "task":
+            continue
         vals = [m[key] for m in per_task if isinstance(m[key], (int, float)) and not isinstance(m[key], bool)]
         if vals:
             summary[key] = {"mean": float(np.mean(vals)), "median": float(np.median(vals)),

@@ -351,7 +351,7 @@ def main(argv=None):
     print(table)
     if lin:
         print(md[-2])
-    print(f"\nwrote {out / 'iteration.json'} and {out / 'iteration.md'}")
+    print(f"\nwrote {args.out}/iteration.json and {args.out}/iteration.md")
 
 
 if __name__ == "__main__":

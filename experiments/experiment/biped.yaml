@@ -12,3 +12,4 @@ criteria:               # acceptance thresholds counted in metrics.json summary.
   min_height_ratio: [">=", 0.7]
   max_tilt_deg: ["<=", 30.0]
   min_swing_steps: 4
+iterations: 250         # measured: 150 → 8/16 tasks pass, 250 → 10/16 (seed 0)

@@ -13,6 +13,8 @@ construction (no renormalisation that would break derivatives).
 
 from __future__ import annotations
 
+import functools
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -67,7 +69,9 @@ def quat_to_mat(q):
     ])
 
 
+@functools.lru_cache(maxsize=None)
 def _tables(ch: Character):
+    """Static index tables (cached per character; used at trace time only)."""
     m = ch.mj_model
     quat_joints, lin_q, lin_v = [], [], []
     for j in range(m.njnt):

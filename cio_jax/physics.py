@@ -108,14 +108,15 @@ def step_features(ch: Character, q, qvel, qacc, f, v_next):
 def _step_features_jvp(ch, primals, tangents):
     q, qvel, qacc, f, v_next = primals
     dq, dqvel, dqacc, df, dv_next = tangents
-    out = _features(ch, q, qvel, qacc, f, v_next)
+    ph = step_physics(ch, q, qvel, qacc, f)  # primal once: values and J_c
+    out = (ph.tau, ph.contact_pos, jnp.einsum("cvk,v->ck", ph.contact_jac, v_next))
     jac_q = jax.jacfwd(lambda x: _features(ch, x, qvel, qacc, f, v_next))(q)
     jac_v = jax.jacfwd(lambda x: _features(ch, q, x, qacc, f, v_next)[0])(qvel)
     m = ch.mjx_model
     d = mjx.make_data(m).replace(qpos=q)
     d = mjx_smooth.com_pos(m, mjx_smooth.kinematics(m, d))
     mass = mjx.full_m(m, mjx_smooth.crb(m, d))
-    contact_jac = step_physics(ch, q, qvel, qacc, f).contact_jac if ch.n_contacts else None
+    contact_jac = ph.contact_jac
     dtau = jac_q[0] @ dq + jac_v @ dqvel + mass @ dqacc
     dpos = jac_q[1] @ dq
     dvel = jac_q[2] @ dq

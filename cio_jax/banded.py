@@ -312,3 +312,56 @@ def add_diagonal(a: BandedMatrix, mu) -> BandedMatrix:
     n = blocks.shape[-1]
     eye = jnp.eye(n, dtype=blocks.dtype)
     return BandedMatrix(blocks.at[:, 0].add(jnp.asarray(mu, blocks.dtype) * eye))
+
+
+@jax.jit
+def inverse_band(l: BandedCholesky) -> BandedMatrix:
+    r"""The band of `Z = A⁻¹` (blocks `Z[k, k-d]`, `d ≤ b`) from the factor `L` of `A`.
+
+    `A⁻¹` is dense, but feedback gains only need its blocks near the diagonal. From
+    `Lᵀ Z = L⁻¹` (block lower-triangular, diagonal `L[i, i]⁻¹`) the backward recursion
+    (Takahashi's selected inversion) over block rows `i = K-1, …, 0` is
+
+        Z[i, j] = −L[i, i]^{-T} Σ_{k=i+1..i+b} L[k, i]ᵀ Z[k, j]                 (j = i+1 … i+b)
+        Z[i, i] =  L[i, i]^{-T} (L[i, i]⁻¹ − Σ_{k=i+1..i+b} L[k, i]ᵀ Z[i, k]ᵀ)
+
+    which only reads `Z` inside the band of the rows below: cost `O(K b² n³)`, like the
+    factorisation. The scan carries the `b × b` window `Z[i+1 … i+b, i+1 … i+b]`.
+
+    **Returns:** a `BandedMatrix` holding the band of `A⁻¹` (same storage as `A`).
+    """
+    blocks = _mask(l.blocks)
+    K, bp1, n, _ = blocks.shape
+    b = bp1 - 1
+    dtype = blocks.dtype
+    eye = jnp.eye(n, dtype=dtype)
+    if b == 0:
+        inv = jax.vmap(lambda d: jsl.solve_triangular(d, eye, lower=True))(blocks[:, 0])
+        return BandedMatrix(jnp.einsum("kji,kjl->kil", inv, inv)[:, None])
+    # below[i, p] = L[i+1+p, i] (zero past the last row)
+    padded = jnp.concatenate([blocks, jnp.zeros((b,) + blocks.shape[1:], dtype)], axis=0)
+    below = jnp.stack([padded[1 + p: K + 1 + p, 1 + p] for p in range(b)], axis=1)  # [K, b, n, n]
+
+    def step(window, inputs):
+        diag, g = inputs  # L[i, i] [n, n], L[i+1+p, i] [b, n, n]
+        # U[q] = Z[i, i+1+q] = −L_ii^{-T} Σ_p g[p]ᵀ W[p, q]
+        sums = jnp.einsum("pji,pqjk->qik", g, window)
+        upper = -jax.vmap(lambda s: jsl.solve_triangular(diag, s, lower=True, trans=1))(sums)
+        inv_diag = jsl.solve_triangular(diag, eye, lower=True)
+        rhs = inv_diag - jnp.einsum("pji,pkj->ik", g, upper)
+        z_ii = jsl.solve_triangular(diag, rhs, lower=True, trans=1)
+        z_ii = 0.5 * (z_ii + z_ii.T)
+        new = jnp.zeros_like(window)
+        new = new.at[0, 0].set(z_ii)
+        new = new.at[0, 1:].set(upper[: b - 1])
+        new = new.at[1:, 0].set(jnp.swapaxes(upper[: b - 1], -1, -2))
+        new = new.at[1:, 1:].set(window[: b - 1, : b - 1])
+        return new, (z_ii, upper)
+
+    window0 = jnp.zeros((b, b, n, n), dtype)
+    _, (diag_z, upper_z) = lax.scan(step, window0, (blocks[:, 0], below), reverse=True)
+    # Z[k, k-d] = Z[k-d, k]ᵀ = upper_z[k-d, d-1]ᵀ
+    out = [diag_z]
+    for d in range(1, b + 1):
+        out.append(_shift_down(jnp.swapaxes(upper_z[:, d - 1], -1, -2), d))
+    return BandedMatrix(jnp.stack(out, axis=1))

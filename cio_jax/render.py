@@ -1,6 +1,6 @@
 """Offscreen frames and videos of trajectories (MuJoCo's renderer; EGL on a headless machine).
 
-`render_trajectories(ch, q [N, S, nq], goals [N, 3])` renders each task from a camera that
+`render_trajectories(ch, q [N, S, nq], goals [N, 3] or [N, S, 3])` renders each task from a camera that
 follows the root, marks its goal with a green sphere, tiles up to `max_tasks` clips into a
 grid and returns frames [S, H, W, 3] (uint8); `save_video` writes them as GIF or mp4.
 """
@@ -29,7 +29,9 @@ def _add_marker(scene, pos, rgba, size=0.05):
 
 def render_clip(ch: Character, q: np.ndarray, goal: np.ndarray, width=320, height=240,
                 forces: np.ndarray | None = None) -> np.ndarray:
-    """Frames [S, H, W, 3] of one trajectory q [S, nq] with its goal [3] marked."""
+    """Frames [S, H, W, 3] of one trajectory q [S, nq] with its goal [3] (or a moving goal
+    [S, 3]) marked."""
+    goals = np.broadcast_to(np.asarray(goal, np.float64), (q.shape[0], 3))
     model = ch.mj_model
     data = mujoco.MjData(model)
     cam = mujoco.MjvCamera()
@@ -41,6 +43,7 @@ def render_clip(ch: Character, q: np.ndarray, goal: np.ndarray, width=320, heigh
     with mujoco.Renderer(model, height=height, width=width) as renderer:
         for t in range(q.shape[0]):
             data.qpos[:] = q[t]
+            goal = goals[t]
             mujoco.mj_kinematics(model, data)
             root = data.xpos[ch.root_body]
             cam.lookat[:] = 0.5 * (root + goal) if ch.spec.goal_space == "3d" else [*(0.5 * (root[:2] + goal[:2])), 0.6]

@@ -120,7 +120,7 @@ def term_costs(problem: BandedLeastSquares, x, params) -> dict[str, jax.Array]:
     return {t.name: 0.5 * jnp.sum(_term_residuals(problem, t, x, params) ** 2) for t in problem.terms}
 
 
-def _window_jacobian(problem, term, window, start, params):
+def window_jacobian(problem, term, window, start, params):
     """Residual [m] and its Jacobian [m, width, n] w.r.t. the window's tangent at 0."""
     n, w = problem.tangent_size, term.width
     mask = np.ones((w, n), bool) if term.tangent_mask is None else np.asarray(term.tangent_mask, bool)
@@ -149,7 +149,7 @@ def linearize(problem: BandedLeastSquares, x, params) -> Linearization:
     for term in problem.terms:
         starts = np.asarray(term.starts, np.int32)
         windows = _windows(x, starts, term.width)
-        r, jac = jax.vmap(lambda w, s: _window_jacobian(problem, term, w, s, params))(windows, jnp.asarray(starts))
+        r, jac = jax.vmap(lambda w, s: window_jacobian(problem, term, w, s, params))(windows, jnp.asarray(starts))
         total = total + 0.5 * jnp.sum(r**2)
         g = jnp.einsum("kmin,km->kin", jac, r)  # [K, w, n]
         for i in range(term.width):

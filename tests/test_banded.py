@@ -178,3 +178,12 @@ def test_jit_and_vmap_match_loop():
         for out_b, out_e, out_j in zip(batched, eager, single):
             np.testing.assert_allclose(out_b[i], out_e, **TOL)
             np.testing.assert_allclose(out_j, out_e, **TOL)
+
+
+def test_inverse_band_matches_dense_inverse(problem):
+    """The band of A⁻¹ (selected inversion) equals the same blocks of the dense inverse."""
+    K, b, n = problem["K"], problem["b"], problem["n"]
+    z = banded.inverse_band(banded.cholesky(problem["a"]))
+    assert z.blocks.shape == (K, b + 1, n, n)
+    z_ref = _lower_blocks_from_dense(np.linalg.inv(problem["a_dense"]), K, b, n)
+    np.testing.assert_allclose(z.blocks, z_ref, **TOL)

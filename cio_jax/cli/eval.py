@@ -1,0 +1,181 @@
+"""`cio-eval checkpoint=<path>`: held-out test rollouts of a trained policy.
+
+Writes into the Hydra run dir:
+    eval.json     n_rollouts, success_rate, fall_rate, root_force_ratio (mean over rollouts),
+                  joint_position_error {mean, std}, step_ms (median control step), per-rollout
+                  values, the test-error curve over training checkpoints, timing
+    errors.png    training error (from the run's metrics.jsonl) and test joint position error
+                  over outer iterations
+    rollouts.gif  a few rollouts; the green goal jumps at `switch_step`
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+import time
+
+import hydra
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from cio_jax.cli.common import configure_jax, require, write_json
+
+CONFIG_DIR = str(pathlib.Path(__file__).resolve().parents[2] / "experiments")
+
+
+def _restore(path, template):
+    import jax
+
+    from cio_jax import checkpoint
+
+    loaded, meta = checkpoint.load(path)
+    return jax.tree.unflatten(jax.tree.structure(template), jax.tree.leaves(loaded)), meta
+
+
+def _curve_checkpoints(ckpt: pathlib.Path, count: int) -> list[pathlib.Path]:
+    files = sorted((ckpt.parent / "checkpoints").glob("iter_*.pkl"))
+    if count <= 0 or not files:
+        return []
+    pick = np.unique(np.linspace(0, len(files) - 1, min(count, len(files))).round().astype(int))
+    return [files[i] for i in pick]
+
+
+def _plot(train_rows, curve, path: pathlib.Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax1 = plt.subplots(figsize=(6, 3.5))
+    if train_rows:
+        ax1.semilogy([r["iteration"] for r in train_rows], [r["train_error"] for r in train_rows],
+                     color="tab:blue", label="training error ‖a − π(s)‖²")
+    ax1.set_xlabel("outer iteration")
+    ax1.set_ylabel("training error", color="tab:blue")
+    ax2 = ax1.twinx()
+    if curve:
+        ax2.plot([c["iteration"] for c in curve], [c["joint_position_error"] for c in curve], "o-",
+                 color="tab:red", label="test joint position error")
+    ax2.set_ylabel("test joint position error (rad)", color="tab:red")
+    fig.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
+    configure_jax(cfg.x64, cfg.get("compilation_cache"))
+    import jax
+
+    from cio_jax import evaluate, execute, outer, render
+    from cio_jax.cli.train import build_setup
+
+    require(cfg.checkpoint is not None, "checkpoint=<path to checkpoint.pkl> is required")
+    ckpt = pathlib.Path(str(cfg.checkpoint)).expanduser()
+    require(ckpt.is_file(), f"checkpoint: no file {str(ckpt)!r}")
+    require(isinstance(cfg.n_rollouts, int) and cfg.n_rollouts >= 1, f"n_rollouts must be an integer >= 1, got {cfg.n_rollouts!r}")
+    from cio_jax import checkpoint as checkpoint_lib
+
+    _, meta = checkpoint_lib.load(ckpt)
+    train_cfg = OmegaConf.create(meta["config"])
+    if cfg.execution is not None:
+        train_cfg.execution = OmegaConf.merge(train_cfg.execution, cfg.execution)
+    setup, ecfg = build_setup(train_cfg)
+    ch, ocfg = setup.ch, setup.config
+    template = outer.init_state(setup, jax.random.PRNGKey(0))
+    state, meta = _restore(ckpt, template)
+    horizon = ocfg.horizon
+    steps = int(cfg.steps) if cfg.steps is not None else 2 * horizon + horizon // 2
+    switch = int(cfg.switch_step) if cfg.switch_step is not None else horizon
+    try:
+        cases = evaluate.make_test_cases(ch, jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 7919), cfg.n_rollouts,
+                                         steps, switch, train_cfg.distance, train_cfg.max_heading_offset_deg,
+                                         cfg.joint_noise)
+    except ValueError as e:
+        raise SystemExit(f"config error: {e}") from None
+    print(f"[cio-eval] {ch.name}: {cfg.n_rollouts} test rollouts of {steps} steps, goal jumps at step {switch}; "
+          f"checkpoint {ckpt} (outer iteration {int(state.iteration)})", flush=True)
+    rollout = evaluate.rollout_function(ch, ocfg.policy, ecfg, ocfg.n_memory)
+    t0 = time.perf_counter()
+    ro = rollout(state.policy, setup.weights, cases.q_init, cases.goals, cases.headings)
+    jax.block_until_ready(ro)
+    rollout_s = time.perf_counter() - t0
+    rm = evaluate.rollout_metrics(ch, ro, cases, cfg.success_radius, cfg.fall_ratio)
+    bad = ~np.isfinite(rm.final_goal_distance)
+    if bad.any():
+        print(f"[cio-eval] warning: rollouts {np.flatnonzero(bad).tolist()} became non-finite", flush=True)
+    step_ms = evaluate.step_time_ms(ch, ocfg.policy, ecfg, setup.weights, state.policy, cases.q_init[0],
+                                    cases.goals[0, 0], cases.headings[0, 0], ocfg.n_memory)
+    print(f"[cio-eval] success {np.mean(rm.success):.2f}, falls {np.mean(rm.fell):.2f}, "
+          f"root force ratio {np.nanmean(rm.root_force_ratio):.4f}, control step {step_ms:.2f} ms", flush=True)
+
+    n_ref = min(int(cfg.n_reference), cfg.n_rollouts)
+    ref_iters = int(cfg.reference_iterations if cfg.reference_iterations is not None else train_cfg.iterations)
+    first = evaluate.TestCases(cases.q_init[:n_ref], cases.goals[:n_ref, :horizon], cases.headings[:n_ref, :horizon], switch)
+    print(f"[cio-eval] reference: CIO of {n_ref} test starts to their first goal ({ref_iters} iterations)...", flush=True)
+    t1 = time.perf_counter()
+    ref = evaluate.reference_trajectories(ch, first, horizon, 0, ref_iters, setup.weights)
+    jax.block_until_ready(ref)
+    reference_s = time.perf_counter() - t1
+    jpe = evaluate.joint_position_error(ch, ro.q[:n_ref], ref.q)
+
+    curve = []
+    for path in _curve_checkpoints(ckpt, int(cfg.curve_checkpoints)):
+        st, m = _restore(path, template)
+        r = rollout(st.policy, setup.weights, first.q_init, first.goals, first.headings)
+        e = evaluate.joint_position_error(ch, r.q, ref.q)
+        curve.append({"iteration": int(m["iteration"]), "joint_position_error": float(np.nanmean(e)),
+                      "checkpoint": str(path)})
+        print(f"[cio-eval] test error at outer iteration {m['iteration']}: {np.nanmean(e):.4f} rad", flush=True)
+
+    train_rows = []
+    metrics_path = ckpt.parent / "metrics.jsonl"
+    if metrics_path.exists():
+        train_rows = [json.loads(line) for line in metrics_path.read_text().splitlines() if line]
+    _plot(train_rows, curve, out_dir / "errors.png")
+
+    result = {
+        "checkpoint": str(ckpt), "character": ch.name, "ablation": train_cfg.get("ablation_name", "full"),
+        "iteration": int(state.iteration), "seed": cfg.seed,
+        "n_rollouts": cfg.n_rollouts, "steps": steps, "switch_step": switch,
+        "success_rate": float(np.mean(rm.success)), "fall_rate": float(np.mean(rm.fell)),
+        "root_force_ratio": float(np.nanmean(rm.root_force_ratio)),
+        "joint_position_error": {"mean": float(np.nanmean(jpe)), "std": float(np.nanstd(jpe)), "n": n_ref},
+        "step_ms": step_ms,
+        "final_goal_distance": {"median": float(np.nanmedian(rm.final_goal_distance)),
+                                "max": float(np.nanmax(rm.final_goal_distance))},
+        "train_error": train_rows[-1]["train_error"] if train_rows else None,
+        "rollouts": [{"final_goal_distance": float(d), "success": bool(s), "fell": bool(f),
+                      "root_force_ratio": float(r), "min_height_ratio": float(h)}
+                     for d, s, f, r, h in zip(*rm)],
+        "test_error_curve": curve,
+        "timing": {"rollouts_s": rollout_s, "reference_s": reference_s},
+        "train_time_s": meta.get("train_s"),
+    }
+    write_json(out_dir / "eval.json", result)
+    if cfg.render.n_rollouts > 0:
+        k = min(cfg.render.n_rollouts, cfg.n_rollouts)
+        goals = np.concatenate([np.asarray(cases.goals[:k, :1]), np.asarray(cases.goals[:k])], axis=1)
+        frames = render.render_trajectories(ch, np.asarray(ro.q[:k]), goals, k, cfg.render.width, cfg.render.height)
+        video = render.save_video(frames, str(out_dir / f"rollouts.{cfg.render.format}"), fps=1.0 / ch.dt)
+        print(f"[cio-eval] video: {video}", flush=True)
+    print(f"[cio-eval] joint position error {result['joint_position_error']['mean']:.4f} ± "
+          f"{result['joint_position_error']['std']:.4f} rad; eval: {out_dir / 'eval.json'}", flush=True)
+    return result
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="eval")
+def _main(cfg: DictConfig) -> None:
+    out_dir = pathlib.Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    run(cfg, out_dir)
+
+
+def main() -> None:
+    sys.exit(_main())
+
+
+if __name__ == "__main__":
+    main()

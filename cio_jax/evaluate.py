@@ -1,0 +1,145 @@
+"""Held-out test rollouts of a policy and their metrics.
+
+A test case: a start pose never used in training (the reference pose with joint angles
+perturbed by N(0, σ²) and, for walkers, a random yaw), a first goal `distance` m away in a
+random direction (heading within ±max_heading_offset of it), and at step `switch_step` the
+goal jumps to a second random place `distance` m from the first. The policy alone drives
+the character (`execute.rollout`) for `steps` steps.
+
+Metrics per rollout: distance of the root to the final goal at the end (horizontal for
+walkers, 3D for swimmers), success (≤ `success_radius`), fall (walkers: root height below
+`fall_ratio` × standing height at any step), RMS root force / m g over the steps. The joint
+position error compares the actuated joint angles of the rollout's first `horizon` steps
+with a trajectory optimised (plain CIO) from the same start to the same first goal: RMS
+over joints and steps (rad).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cio_jax import configuration, execute, physics, problem as problem_lib
+from cio_jax.character import Character
+from cio_jax.costs import CostWeights, TaskData
+
+
+class TestCases(NamedTuple):
+    q_init: jax.Array  # [R, nq]
+    goals: jax.Array  # [R, steps, 3] goal at every step
+    headings: jax.Array  # [R, steps]
+    switch_step: int
+
+
+def _direction(ch: Character, key, n):
+    k1, k2 = jax.random.split(key)
+    if ch.spec.goal_space == "horizontal":
+        theta = jax.random.uniform(k1, (n,), minval=-jnp.pi, maxval=jnp.pi)
+        return jnp.stack([jnp.cos(theta), jnp.sin(theta), jnp.zeros(n)], 1), theta
+    v = jax.random.normal(k1, (n, 3))
+    return v / jnp.linalg.norm(v, axis=1, keepdims=True), jnp.zeros(n)
+
+
+def make_test_cases(ch: Character, key, n_rollouts: int, steps: int, switch_step: int,
+                    distance: float = 1.0, max_heading_offset_deg: float = 45.0,
+                    joint_noise: float = 0.02) -> TestCases:
+    if not (isinstance(n_rollouts, int) and n_rollouts >= 1):
+        raise ValueError(f"n_rollouts: must be an integer >= 1, got {n_rollouts!r}")
+    if not 0 < switch_step < steps:
+        raise ValueError(f"switch_step: must be in 1..steps-1 = 1..{steps - 1}, got {switch_step}")
+    keys = jax.random.split(key, 6)
+    q = np.tile(np.asarray(ch.reference_qpos), (n_rollouts, 1))
+    free = int(ch.mj_model.jnt_qposadr[ch.mj_model.dof_jntid[ch.root_dofs[0]]])
+    joints = np.setdiff1d(np.arange(ch.nq), np.arange(free, free + 7))
+    q[:, joints] += joint_noise * np.asarray(jax.random.normal(keys[0], (n_rollouts, joints.size)))
+    if ch.spec.goal_space == "horizontal":
+        yaw = np.asarray(jax.random.uniform(keys[1], (n_rollouts,), minval=-np.pi, maxval=np.pi))
+        turn = np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], 1)
+        q[:, free + 3:free + 7] = np.asarray(jax.vmap(configuration.quat_mul)(jnp.asarray(turn),
+                                                                              jnp.asarray(q[:, free + 3:free + 7])))
+    start = np.asarray(jax.vmap(lambda qq: physics.forward_kinematics(ch, qq).xpos[ch.root_body])(jnp.asarray(q)))
+    d1, th1 = _direction(ch, keys[2], n_rollouts)
+    d2, th2 = _direction(ch, keys[3], n_rollouts)
+    off = np.deg2rad(max_heading_offset_deg)
+    h1 = th1 + off * jax.random.uniform(keys[4], (n_rollouts,), minval=-1, maxval=1)
+    h2 = th2 + off * jax.random.uniform(keys[5], (n_rollouts,), minval=-1, maxval=1)
+    if ch.spec.goal_space != "horizontal":
+        h1, h2 = jnp.zeros(n_rollouts), jnp.zeros(n_rollouts)
+    g1 = start + distance * np.asarray(d1)
+    g2 = g1 + distance * np.asarray(d2)
+    first = np.arange(steps) < switch_step
+    goals = np.where(first[None, :, None], g1[:, None], g2[:, None])
+    headings = np.where(first[None, :], np.asarray(h1)[:, None], np.asarray(h2)[:, None])
+    return TestCases(jnp.asarray(q), jnp.asarray(goals), jnp.asarray(headings), switch_step)
+
+
+class RolloutMetrics(NamedTuple):
+    final_goal_distance: np.ndarray  # [R] m
+    success: np.ndarray  # [R] bool
+    fell: np.ndarray  # [R] bool (False for characters without ground)
+    root_force_ratio: np.ndarray  # [R] RMS over steps
+    min_height_ratio: np.ndarray  # [R]
+
+
+def rollout_function(ch: Character, pconfig, econfig, n_memory: int):
+    """jit(vmap(rollout)): (policy, weights, q_init [R, nq], goals [R, K, 3], headings [R, K])
+    → Rollout [R]. The policy is an argument: evaluating several checkpoints compiles once."""
+    def one(pol, weights, q0, goals, headings):
+        return execute.rollout(ch, pconfig, econfig, weights, pol, execute.start_state(ch, q0, n_memory),
+                               goals, headings)
+
+    return jax.jit(jax.vmap(one, in_axes=(None, None, 0, 0, 0)))
+
+
+def rollout_metrics(ch: Character, ro: execute.Rollout, cases: TestCases, success_radius: float = 0.2,
+                    fall_ratio: float = 0.7) -> RolloutMetrics:
+    root = np.asarray(jax.vmap(jax.vmap(lambda q: physics.forward_kinematics(ch, q).xpos[ch.root_body]))(ro.q))
+    goal = np.asarray(cases.goals[:, -1])
+    axes = 2 if ch.spec.goal_space == "horizontal" else 3
+    dist = np.linalg.norm(root[:, -1, :axes] - goal[:, :axes], axis=1)
+    height = root[:, :, 2] / ch.standing_height
+    walker = ch.spec.goal_space == "horizontal"
+    fell = np.min(height, axis=1) < fall_ratio if walker else np.zeros(dist.shape, bool)
+    rf = np.sqrt(np.mean(np.asarray(ro.info.root_force_ratio) ** 2, axis=1))
+    return RolloutMetrics(dist, dist <= success_radius, fell, rf, np.min(height, axis=1))
+
+
+def reference_trajectories(ch: Character, cases: TestCases, horizon: int, n_memory: int, iterations: int,
+                           weights: CostWeights = CostWeights()):
+    """Plain CIO from each test case's start to its first goal (the joint-error reference)."""
+    n = cases.q_init.shape[0]
+    tasks = TaskData(q_init=cases.q_init, v_init=jnp.zeros((n, ch.nv), cases.q_init.dtype),
+                     goal=cases.goals[:, 0], heading=cases.headings[:, 0])
+    prob = problem_lib.make_problem(ch, horizon, n_memory)
+    return problem_lib.optimize_tasks(prob, ch, tasks, weights, iterations).x
+
+
+def joint_position_error(ch: Character, q_rollout, q_reference) -> np.ndarray:
+    """RMS over actuated joints and steps of the joint angles [R] (rad), over the
+    reference's S steps."""
+    m = ch.mj_model
+    adr = np.asarray([m.jnt_qposadr[m.dof_jntid[d]] for d in ch.actuated_dofs
+                      if m.jnt_type[m.dof_jntid[d]] in (2, 3)])
+    S = q_reference.shape[1]
+    diff = np.asarray(q_rollout)[:, :S, adr] - np.asarray(q_reference)[:, :, adr]
+    return np.sqrt(np.mean(diff**2, axis=(1, 2)))
+
+
+def step_time_ms(ch, pconfig, econfig, weights, pol, q0, goal, heading, n_memory: int, repeats: int = 100) -> float:
+    """Median wall time of one jitted control step (after warm-up), in ms."""
+    import time
+
+    step = jax.jit(lambda st, g, h: execute.control_step(ch, pconfig, econfig, weights, pol, st, g, h))
+    st = execute.start_state(ch, q0, n_memory)
+    st, info = step(st, goal, heading)
+    jax.block_until_ready(st)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        st, info = step(st, goal, heading)
+        jax.block_until_ready(st)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e3)

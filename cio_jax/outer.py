@@ -1,0 +1,215 @@
+"""The joint method's outer iteration as one compiled function.
+
+    outer_step(state, key) -> (state, metrics)
+
+    1. initial states and goals of every segment from the current trajectories
+       (`segments.initial_states`), sensor noise ε [N, T, ds] ~ N(0, σ_ε²)
+    2. `to_iterations` Levenberg–Marquardt iterations of every task's augmented problem
+       (CIO + √α((a + a_s ε) − π_θ̄(s + ε)) + √η(X ⊖ X̄)), vmapped over the N tasks
+    3. feedback gains a_s at the new X̄ from the factor of its Hessian (`gains.py`)
+    4. one regression pass over all (s + ε, a + a_s ε) with ε frozen (`regression.py`)
+
+Coupling starts after `warmup` outer steps (α = 0 before: plain CIO from the trivial
+initialisation, the paper's "optimal trajectories" to start from); the normaliser of
+the network tracks the data until then and is frozen after. Everything that changes
+between iterations is a leaf of `TrainState` or the key, so the step compiles once.
+
+Shapes: N tasks, S = T + 1 steps, n tangent size, ds / da sizes of s / a.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from cio_jax import coupling, gains as gains_lib, observation, policy as policy_lib, problem as problem_lib
+from cio_jax import regression, segments as segments_lib, solver, trajectory
+from cio_jax.character import Character
+from cio_jax.costs import CostParams, CostWeights
+from cio_jax.segments import Segments
+from cio_jax.trajectory import Trajectory
+
+
+@dataclasses.dataclass(frozen=True)
+class OuterConfig:
+    horizon: int = 40
+    n_memory: int = 4
+    to_iterations: int = 2  # LM iterations per outer step (METHOD: 1–10)
+    warmup: int = 100  # outer steps of plain CIO before the coupling starts
+    alpha: float = 10.0  # coupling weight α
+    eta: float = 1e-2  # proximal weight η
+    sensor_noise: float = 1e-2  # σ_ε
+    lam: float = 1e2  # λ of the feedback gains
+    joint: bool = True  # False: ablation no_joint (trajectories never see the policy)
+    use_gains: bool = True  # False: ablation no_gains (a_s = 0)
+    mu0: float = 1e-2
+    policy: policy_lib.PolicyConfig = policy_lib.PolicyConfig()
+    regression: regression.RegressionConfig = regression.RegressionConfig()
+
+    def validate(self) -> "OuterConfig":
+        for name in ("horizon", "to_iterations"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"{name}: must be an integer >= 1, got {v!r}")
+        for name in ("n_memory", "warmup"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 0):
+                raise ValueError(f"{name}: must be an integer >= 0, got {v!r}")
+        for name in ("alpha", "eta", "sensor_noise"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
+        if not self.lam > 0:
+            raise ValueError(f"lam: must be > 0, got {self.lam}")
+        self.policy.validate()
+        self.regression.validate()
+        return self
+
+
+class TrainState(NamedTuple):
+    iteration: jax.Array  # [] int32: outer steps done
+    policy: policy_lib.Policy
+    opt_state: optax.OptState
+    x: Trajectory  # [N] current trajectories X̄
+    mu: jax.Array  # [N] LM damping of each task
+    gains: jax.Array  # [N, T, da, ds]
+
+
+class OuterMetrics(NamedTuple):
+    iteration: jax.Array
+    cost: jax.Array  # [N] augmented cost after the TO iterations
+    cio_cost: jax.Array  # [N] CIO part of it
+    coupling_cost: jax.Array  # [N] ½‖policy residual‖² (α-weighted)
+    train_error: jax.Array  # [] mean ‖a − π(s)‖² (noiseless) over all samples
+    regression_loss: jax.Array  # [] mean minibatch loss of the pass
+    gain_norm: jax.Array  # [] RMS of a_s
+    alpha: jax.Array  # [] coupling weight in use
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Setup:
+    """Everything static of a training run (hashable by identity)."""
+
+    ch: Character
+    config: OuterConfig
+    problem: solver.BandedLeastSquares  # augmented problem, terms on CouplingParams
+    segments: Segments
+    weights: CostWeights
+
+    @property
+    def sizes(self) -> observation.Sizes:
+        return observation.sizes(self.ch, self.config.n_memory)
+
+
+def make_setup(ch: Character, config: OuterConfig, segments: Segments,
+               weights: CostWeights = CostWeights()) -> Setup:
+    config.validate()
+    weights.validate()
+    base = problem_lib.make_problem(ch, config.horizon, config.n_memory)
+    return Setup(ch, config, coupling.augmented_problem(base, ch, config.policy), segments, weights)
+
+
+def init_state(setup: Setup, key, dtype=jnp.float64) -> TrainState:
+    cfg, ch = setup.config, setup.ch
+    ds, da = setup.sizes
+    n = setup.segments.parent.shape[0]
+    tasks, _ = segments_lib.initial_states(ch, setup.segments, None, cfg.n_memory, dtype)
+    x = problem_lib.initial_trajectories(ch, tasks, cfg.horizon, cfg.n_memory)
+    pol = policy_lib.init(cfg.policy, key, ds, da)
+    opt_state = regression.optimizer(cfg.regression).init(pol.net)
+    return TrainState(
+        iteration=jnp.zeros((), jnp.int32), policy=pol, opt_state=opt_state, x=x,
+        mu=jnp.full((n,), cfg.mu0, dtype), gains=jnp.zeros((n, cfg.horizon, da, ds), dtype))
+
+
+def task_params(setup: Setup, state: TrainState, key, alpha):
+    """Per-task `CouplingParams` [N] (policy shared) for this outer step, and ε."""
+    cfg, ch = setup.config, setup.ch
+    ds, _ = setup.sizes
+    n = state.mu.shape[0]
+    dtype = state.mu.dtype
+    tasks, ptask = segments_lib.initial_states(ch, setup.segments, state.x, cfg.n_memory, dtype)
+    noise = cfg.sensor_noise * jax.random.normal(key, (n, cfg.horizon, ds), dtype)
+    scale = jnp.ones((), dtype)
+    params = coupling.CouplingParams(
+        cost=CostParams(tasks, setup.weights, scale), ptask=ptask, policy=state.policy, noise=noise,
+        gains=state.gains if cfg.use_gains else jnp.zeros_like(state.gains),
+        reference=state.x, alpha=jnp.asarray(alpha, dtype), eta=jnp.asarray(cfg.eta, dtype))
+    return params
+
+
+_PARAM_AXES = coupling.CouplingParams(cost=CostParams(0, None, None), ptask=0, policy=None, noise=0,
+                                      gains=0, reference=0, alpha=None, eta=None)
+
+
+def coupling_weight(setup: Setup, iteration) -> jax.Array:
+    cfg = setup.config
+    on = (iteration >= cfg.warmup) & cfg.joint
+    return jnp.where(on, cfg.alpha, 0.0)
+
+
+def outer_step(setup: Setup, state: TrainState, key) -> tuple[TrainState, OuterMetrics]:
+    """One outer iteration (pure; jit with `compiled_outer_step`)."""
+    cfg, ch, prob = setup.config, setup.ch, setup.problem
+    k_noise, k_reg = jax.random.split(key)
+    alpha = coupling_weight(setup, state.iteration)
+    params = task_params(setup, state, k_noise, alpha)
+
+    # 2. trajectory optimisation, all tasks at once
+    def optimise(x, mu, p):
+        st = solver.init(prob, x, p, 1.0)._replace(mu=mu)
+
+        def body(s, _):
+            return solver.iterate(prob, s, p), None
+
+        st, _ = jax.lax.scan(body, st, None, length=cfg.to_iterations)
+        return st
+
+    st = jax.vmap(optimise, in_axes=(0, 0, _PARAM_AXES))(state.x, state.mu, params)
+    x = st.x
+
+    # 3. feedback gains at the new trajectories
+    def task_gains(xi, p):
+        factor = solver.hessian_factor(prob, xi, p)
+        return gains_lib.feedback_gains(prob, ch, xi, p, factor, cfg.lam)
+
+    if cfg.use_gains:
+        new_gains = jax.vmap(task_gains, in_axes=(0, _PARAM_AXES))(x, params)
+    else:
+        new_gains = jnp.zeros_like(state.gains)
+
+    # 4. one regression pass on the noisy samples
+    s, a = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, _PARAM_AXES))(x, params)
+    track = state.iteration < jnp.maximum(cfg.warmup, 1)
+    fresh = policy_lib.normalizer(s, a, cfg.policy.std_floor, state.policy.norm.a_mean.dtype)
+    norm = jax.tree.map(lambda f, o: jnp.where(track, f, o), fresh, state.policy.norm)
+    pol = policy_lib.Policy(net=state.policy.net, norm=norm)
+    samples = regression.noisy_samples(s, a, params.noise, new_gains)
+    reg = regression.regression_pass(cfg.policy, cfg.regression, pol, state.opt_state, samples, k_reg,
+                                     cfg.alpha, cfg.eta)
+    clean = regression.Samples(s.reshape(-1, s.shape[-1]), a.reshape(-1, a.shape[-1]))
+
+    terms = jax.vmap(lambda xi, p: solver.term_costs(prob, xi, p), in_axes=(0, _PARAM_AXES))(x, params)
+    coupling_cost = sum(terms[k] for k in ("policy", "policy_start") if k in terms)
+    extra = coupling_cost + terms["proximal"] + terms.get("initial_memory", 0.0)
+    new_state = TrainState(iteration=state.iteration + 1, policy=reg.policy, opt_state=reg.opt_state,
+                           x=x, mu=st.mu, gains=new_gains)
+    metrics = OuterMetrics(
+        iteration=state.iteration, cost=st.cost, cio_cost=st.cost - extra, coupling_cost=coupling_cost,
+        train_error=regression.error(cfg.policy, reg.policy, clean), regression_loss=reg.loss,
+        gain_norm=jnp.sqrt(jnp.mean(new_gains**2)), alpha=alpha)
+    return new_state, metrics
+
+
+def compiled_outer_step(setup: Setup):
+    """jit(outer_step) for this setup: (state, key) → (state, metrics). Donates nothing,
+    so a caller may keep the previous state (checkpoints)."""
+    return jax.jit(lambda state, key: outer_step(setup, state, key))
+
+
+def iteration_key(seed: int, iteration: int):
+    """The key of outer step `iteration`: a run resumed at any step draws the same noise."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), iteration)

@@ -1,0 +1,52 @@
+# cio-train: learn a policy with the joint method (trajectory optimisation + regression).
+# `experiment=<name>` picks the character (its CIO weights come from experiment/<name>.yaml,
+# its training sizes from training/<name>.yaml); `ablation=no_joint|no_noise|no_gains`.
+defaults:
+  - _self_
+  - experiment: biped
+  - training: ${experiment}
+  - ablation: none
+
+seed: 0
+horizon: 40               # T steps of 50 ms per segment
+distance: 1.0             # m from a segment's start to its goal
+max_heading_offset_deg: 45.0
+n_trials: 8               # trials from the reference pose ...
+n_branches: 3             # ... each with this many branched segments: N = n_trials (1 + n_branches)
+outer_iterations: 300     # outer steps (TO iterations + gains + one regression pass each)
+outer:
+  to_iterations: 2        # LM iterations per outer step (METHOD: 1-10)
+  warmup: 150             # outer steps of plain CIO before the policy coupling starts
+  alpha: 10.0             # α (paper)
+  eta: 0.01               # η (paper)
+  sensor_noise: 0.01      # σ_ε (paper)
+  lam: 100.0              # λ (paper)
+  joint: true
+  use_gains: true
+  n_memory: 4             # recurrent memory units r
+  mu0: 0.01
+policy:
+  hidden: 250             # the paper's network: 3 × 250 tanh
+  layers: 3
+  hidden_noise: 0.01      # σ_γ (paper)
+  spectral_radius: 1.05
+regression:
+  learning_rate: 1.0e-3
+  batch_size: 64
+execution:                # used by the test rollouts logged while training (cio-eval has its own)
+  iterations: 4
+  track_weight: 10.0
+checkpoint_every: 25      # also keeps checkpoints/iter_XXXXXX.pkl for the test-error curve
+log_every: 1              # one progress line every this many outer steps
+resume: false             # true: continue <run dir>/checkpoint.pkl (same seed → same result)
+x64: true
+compilation_cache: ~/.cache/cio_jax/jit
+
+hydra:
+  run:
+    dir: runs/train/${character}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: runs/train-sweep/${character}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_h${policy.hidden}_l${policy.layers}
+  job:
+    chdir: false

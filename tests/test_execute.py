@@ -1,0 +1,94 @@
+"""Policy execution (execute.py): the T = 1 optimisation on the biped.
+
+Oracle: MuJoCo's own forward step (C engine, semi-implicit Euler — the same discretisation
+as our trajectories) of the biped in free fall with random joint velocities and zero
+torques. A "policy" that commands exactly MuJoCo's next velocity and no contact forces
+(network output zeroed, action mean = that action) is physically consistent, so the soft
+physics has zero residual there and the control step must land on MuJoCo's next state:
+1e-8 (the Gauss–Newton iterations only move by rounding). With the acceleration
+regulariser off (it is not physics: free fall has |q̈| = g).
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from cio_jax import execute, observation, policy
+from cio_jax.costs import CostWeights
+
+NR = 2
+
+
+def _constant_policy(cfg, ds, action):
+    pol = policy.init(cfg, jax.random.PRNGKey(0), ds, action.shape[0], dtype=jnp.float64)
+    net = dict(pol.net)
+    net["out"] = jax.tree.map(jnp.zeros_like, net["out"])
+    norm = pol.norm._replace(a_mean=jnp.asarray(action))
+    return policy.Policy(net=net, norm=norm)
+
+
+@pytest.fixture(scope="module")
+def fall(biped):
+    m = biped.mj_model
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    d.qpos[:] = biped.reference_qpos
+    d.qpos[2] += 2.0  # high above the ground: no contact point near it
+    d.qvel[:] = 0.3 * rng.normal(size=m.nv)
+    d.ctrl[:] = 0.0
+    q0, v0 = d.qpos.copy(), d.qvel.copy()
+    mujoco.mj_step(m, d)
+    return q0, v0, d.qpos.copy(), d.qvel.copy()
+
+
+@pytest.fixture(scope="module")
+def step_fn(biped):
+    cfg = policy.PolicyConfig(hidden=8, layers=1)
+    ecfg = execute.ExecConfig(iterations=3)
+    weights = dataclasses.replace(CostWeights(), acceleration=0.0)
+
+    @jax.jit
+    def step(pol, state, goal, heading):
+        return execute.control_step(biped, cfg, ecfg, weights, pol, state, goal, heading)
+
+    return cfg, step
+
+
+def test_step_matches_mujoco_forward_step(biped, fall, step_fn):
+    q0, v0, q1, v1 = fall
+    cfg, step = step_fn
+    goal, heading = jnp.array([1.0, 0.0, 0.9]), jnp.asarray(0.4)
+    ds, da = observation.sizes(biped, NR)
+    r = jnp.asarray([0.1, -0.2])
+    action = observation.act(biped, jnp.asarray(v1), r, r, jnp.zeros((biped.n_contacts, 3)), heading)
+    pol = _constant_policy(cfg, ds, action)
+    state = execute.ExecState(q=jnp.asarray(q0), v_prev=jnp.asarray(v0),
+                              f_prev=jnp.zeros((biped.n_contacts, 3)), r=r)
+    nxt, info = step(pol, state, goal, heading)
+    np.testing.assert_allclose(nxt.v_prev, v1, atol=1e-8)
+    np.testing.assert_allclose(nxt.q[:3], q1[:3], atol=1e-8)
+    np.testing.assert_allclose(nxt.q[7:], q1[7:], atol=1e-8)
+    np.testing.assert_allclose(np.abs(nxt.q[3:7] @ q1[3:7]), 1.0, atol=1e-12)  # same rotation
+    np.testing.assert_allclose(nxt.f_prev, 0.0, atol=1e-8)
+    np.testing.assert_allclose(nxt.r, r, atol=1e-10)
+    assert float(info.root_force_ratio) < 1e-8
+
+
+def test_step_trades_tracking_for_physics(biped, fall, step_fn):
+    """A physically impossible command (hover: zero velocity, no forces, in the air) is not
+    followed blindly: the step's root force is far below the command's."""
+    q0, v0, _, _ = fall
+    cfg, step = step_fn
+    goal, heading = jnp.array([1.0, 0.0, 0.9]), jnp.asarray(0.0)
+    ds, da = observation.sizes(biped, NR)
+    pol = _constant_policy(cfg, ds, jnp.zeros(da))
+    state = execute.ExecState(q=jnp.asarray(q0), v_prev=jnp.zeros(biped.nv),
+                              f_prev=jnp.zeros((biped.n_contacts, 3)), r=jnp.zeros(NR))
+    nxt, info = step(pol, state, goal, heading)
+    # hovering needs a root force of m g (ratio 1); the step falls instead
+    assert float(info.root_force_ratio) < 0.2
+    assert float(nxt.v_prev[2]) < -0.2

@@ -1,0 +1,87 @@
+"""The compiled outer step (outer.py) and the training loop (training.py) on the tiny
+hopper: 2 trials × 2 segments, T = 5, a 2 × 8 policy.
+
+Checks: one compilation across iterations (the jit cache holds one entry and the
+function is traced once); resuming from a checkpoint gives bit-identical results to an
+uninterrupted run (same compiled function, keys from fold_in(seed, k)); branched
+segments start on their parent's trajectory; the coupling switches on after warm-up.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cio_jax import checkpoint, outer, policy, regression, segments, training
+
+T = 5
+SEED = 3
+
+
+@pytest.fixture(scope="module")
+def setup(hopper):
+    cfg = outer.OuterConfig(horizon=T, n_memory=1, to_iterations=1, warmup=1,
+                            policy=policy.PolicyConfig(hidden=8, layers=2),
+                            regression=regression.RegressionConfig(batch_size=8))
+    segs = segments.make_segments(hopper, jax.random.PRNGKey(0), 2, 1, T, distance=0.3)
+    s = outer.make_setup(hopper, cfg, segs)
+    traces = []
+
+    def counted(state, key):
+        traces.append(1)
+        return outer.outer_step(s, state, key)
+
+    step = jax.jit(counted)
+    state0 = outer.init_state(s, jax.random.PRNGKey(1))
+    return dict(setup=s, step=step, traces=traces, state0=state0)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(setup):
+    rows = []
+    final = training.train(setup["step"], setup["state0"], SEED, 3, lambda st, row: rows.append(row))
+    return final, rows
+
+
+def test_compiles_once(setup, uninterrupted):
+    assert len(setup["traces"]) == 1
+    assert setup["step"]._cache_size() == 1
+
+
+def test_metrics_and_warmup(uninterrupted):
+    final, rows = uninterrupted
+    assert int(final.iteration) == 3
+    assert [r["alpha"] for r in rows] == [0.0, 10.0, 10.0]  # warmup = 1 outer step
+    assert rows[0]["coupling_cost_mean"] == 0.0 and rows[1]["coupling_cost_mean"] > 0.0
+    for r in rows:
+        assert all(np.isfinite(v) for v in r.values())
+    assert rows[-1]["gain_rms"] > 0.0
+
+
+def test_resume_equals_uninterrupted(setup, uninterrupted, tmp_path):
+    final, _ = uninterrupted
+    half = training.train(setup["step"], setup["state0"], SEED, 1)
+    checkpoint.save(tmp_path / "ckpt.pkl", half, {"iteration": 1})
+    loaded, meta = checkpoint.load(tmp_path / "ckpt.pkl")
+    restored = jax.tree.unflatten(jax.tree.structure(setup["state0"]), jax.tree.leaves(loaded))
+    assert meta["iteration"] == 1
+    resumed = training.train(setup["step"], restored, SEED, 3)
+    for a, b in zip(jax.tree.leaves(final), jax.tree.leaves(resumed)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert len(setup["traces"]) == 1  # the restored state did not trigger a recompile
+
+
+def test_branches_start_on_parent(setup, uninterrupted, hopper):
+    final, _ = uninterrupted
+    segs = setup["setup"].segments
+    tasks, ptask = segments.initial_states(hopper, segs, final.x, 1)
+    for i in np.flatnonzero(np.asarray(segs.parent) >= 0):
+        p, b = int(segs.parent[i]), int(segs.branch_step[i])
+        np.testing.assert_allclose(tasks.q_init[i], final.x.q[p, b])
+        np.testing.assert_allclose(ptask.f_prev[i], final.x.f[p, b - 1])
+        np.testing.assert_allclose(ptask.r_init[i], final.x.r[p, b])
+        # the goal keeps its offset from the new start
+        start = tasks.q_init[i][:2]
+        np.testing.assert_allclose(np.linalg.norm(tasks.goal[i][:2] - start), 0.3, rtol=1e-6)
+    roots = np.flatnonzero(np.asarray(segs.parent) < 0)
+    np.testing.assert_allclose(tasks.q_init[roots], np.broadcast_to(hopper.reference_qpos, (roots.size, hopper.nq)))

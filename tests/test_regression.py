@@ -1,0 +1,43 @@
+"""One regression pass (regression.py) on a fixed problem: a smooth target map."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cio_jax import policy, regression
+
+
+def test_pass_lowers_loss():
+    rng = np.random.default_rng(0)
+    s = jnp.asarray(rng.normal(size=(512, 6)))
+    w = rng.normal(size=(6, 3))
+    a = jnp.tanh(s @ w) + 0.1 * s[:, :3]
+    noise = 0.01 * jnp.asarray(rng.normal(size=s.shape))
+    gains = jnp.zeros((512, 3, 6))
+    samples = regression.noisy_samples(s, a, noise, gains)
+    cfg = policy.PolicyConfig(hidden=32, layers=2)
+    rcfg = regression.RegressionConfig(learning_rate=3e-3, batch_size=32)
+    pol = policy.init(cfg, jax.random.PRNGKey(0), 6, 3, policy.normalizer(s, a, 0.05))
+    opt_state = regression.optimizer(rcfg).init(pol.net)
+    step = jax.jit(lambda p, o, k: regression.regression_pass(cfg, rcfg, p, o, samples, k, 10.0, 1e-2))
+    before = float(regression.error(cfg, pol, samples))
+    errors = []
+    for k in range(3):
+        res = step(pol, opt_state, jax.random.PRNGKey(k))
+        pol, opt_state = res.policy, res.opt_state
+        errors.append(float(regression.error(cfg, pol, samples)))
+    # one pass = 16 Adam steps; each pass must lower the error on this fixed problem
+    assert errors[0] < 0.7 * before, (before, errors)
+    assert errors[2] < errors[1] < errors[0], errors
+    assert np.isfinite(float(res.loss))
+
+
+def test_targets_use_gains():
+    s = jnp.zeros((2, 3, 4))
+    a = jnp.ones((2, 3, 2))
+    eps = jnp.ones((2, 3, 4))
+    gains = jnp.ones((2, 3, 2, 4)) * 0.5
+    smp = regression.noisy_samples(s, a, eps, gains)
+    assert smp.inputs.shape == (6, 4) and smp.targets.shape == (6, 2)
+    np.testing.assert_allclose(smp.targets, 3.0)  # 1 + 0.5 · 4
+    np.testing.assert_allclose(smp.inputs, 1.0)

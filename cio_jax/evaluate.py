@@ -81,7 +81,7 @@ class RolloutMetrics(NamedTuple):
     success: np.ndarray  # [R] bool
     fell: np.ndarray  # [R] bool (False for characters without ground)
     root_force_ratio: np.ndarray  # [R] RMS over steps
-    min_height_ratio: np.ndarray  # [R]
+    min_height_ratio: np.ndarray  # [R] lowest root height / standing (NaN without ground)
 
 
 def rollout_function(ch: Character, pconfig, econfig, n_memory: int):
@@ -100,11 +100,14 @@ def rollout_metrics(ch: Character, ro: execute.Rollout, cases: TestCases, succes
     goal = np.asarray(cases.goals[:, -1])
     axes = 2 if ch.spec.goal_space == "horizontal" else 3
     dist = np.linalg.norm(root[:, -1, :axes] - goal[:, :axes], axis=1)
-    height = root[:, :, 2] / ch.standing_height
-    walker = ch.spec.goal_space == "horizontal"
-    fell = np.min(height, axis=1) < fall_ratio if walker else np.zeros(dist.shape, bool)
     rf = np.sqrt(np.mean(np.asarray(ro.info.root_force_ratio) ** 2, axis=1))
-    return RolloutMetrics(dist, dist <= success_radius, fell, rf, np.min(height, axis=1))
+    if ch.spec.goal_space == "horizontal":  # walkers can fall
+        low = np.min(root[:, :, 2], axis=1) / ch.standing_height
+        fell = low < fall_ratio
+    else:
+        low = np.full(dist.shape, np.nan)
+        fell = np.zeros(dist.shape, bool)
+    return RolloutMetrics(dist, dist <= success_radius, fell, rf, low)
 
 
 def reference_trajectories(ch: Character, cases: TestCases, horizon: int, n_memory: int, iterations: int,

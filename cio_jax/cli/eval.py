@@ -108,7 +108,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
         print(f"[cio-eval] warning: rollouts {np.flatnonzero(bad).tolist()} became non-finite", flush=True)
     step_ms = evaluate.step_time_ms(ch, ocfg.policy, ecfg, setup.weights, state.policy, cases.q_init[0],
                                     cases.goals[0, 0], cases.headings[0, 0], ocfg.n_memory)
-    print(f"[cio-eval] success {np.mean(rm.success):.2f}, falls {np.mean(rm.fell):.2f}, "
+    print(f"[cio-eval] success {np.mean(rm.success):.2f}, falls {np.mean(rm.fell):.2f} (walkers only), "
           f"root force ratio {np.nanmean(rm.root_force_ratio):.4f}, control step {step_ms:.2f} ms", flush=True)
 
     n_ref = min(int(cfg.n_reference), cfg.n_rollouts)
@@ -130,6 +130,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
                       "checkpoint": str(path)})
         print(f"[cio-eval] test error at outer iteration {m['iteration']}: {np.nanmean(e):.4f} rad", flush=True)
 
+    walker = ch.spec.goal_space == "horizontal"
     train_rows = []
     metrics_path = ckpt.parent / "metrics.jsonl"
     if metrics_path.exists():
@@ -140,7 +141,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
         "checkpoint": str(ckpt), "character": ch.name, "ablation": train_cfg.get("ablation_name", "full"),
         "iteration": int(state.iteration), "seed": cfg.seed,
         "n_rollouts": cfg.n_rollouts, "steps": steps, "switch_step": switch,
-        "success_rate": float(np.mean(rm.success)), "fall_rate": float(np.mean(rm.fell)),
+        "success_rate": float(np.mean(rm.success)), "fall_rate": float(np.mean(rm.fell)) if walker else None,
         "root_force_ratio": float(np.nanmean(rm.root_force_ratio)),
         "joint_position_error": {"mean": float(np.nanmean(jpe)), "std": float(np.nanstd(jpe)), "n": n_ref},
         "step_ms": step_ms,
@@ -148,7 +149,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
                                 "max": float(np.nanmax(rm.final_goal_distance))},
         "train_error": train_rows[-1]["train_error"] if train_rows else None,
         "rollouts": [{"final_goal_distance": float(d), "success": bool(s), "fell": bool(f),
-                      "root_force_ratio": float(r), "min_height_ratio": float(h)}
+                      "root_force_ratio": float(r), "min_height_ratio": float(h) if walker else None}
                      for d, s, f, r, h in zip(*rm)],
         "test_error_curve": curve,
         "timing": {"rollouts_s": rollout_s, "reference_s": reference_s},

@@ -4,7 +4,7 @@ PY      := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed-$(shell cat requirements.lock pyproject.toml | md5sum | cut -c1-8)
 export MUJOCO_GL ?= egl
 
-.PHONY: install sysdeps demo demo-swimmer test test-slow bench clean
+.PHONY: install sysdeps demo demo-optimize demo-swimmer test test-slow bench clean
 
 # Offscreen rendering needs EGL (Mesa): install the Debian packages if the library is missing.
 sysdeps:
@@ -23,9 +23,17 @@ $(STAMP): requirements.lock pyproject.toml
 
 install: sysdeps $(STAMP)
 
-# Small default: 4 biped tasks, video into runs/demo/.
+# Small default: train a small biped policy end to end (4 segments, 2x64 network), then
+# evaluate it on 4 held-out rollouts with a goal jump and write their video -> runs/demo/.
 demo: install
-	$(VENV)/bin/cio-optimize experiment=biped n_tasks=4 hydra.run.dir=runs/demo
+	$(VENV)/bin/cio-train experiment=biped n_trials=2 n_branches=1 outer_iterations=60 outer.warmup=40 \
+	  policy.hidden=64 policy.layers=2 checkpoint_every=20 hydra.run.dir=runs/demo/train
+	$(VENV)/bin/cio-eval checkpoint=runs/demo/train/checkpoint.pkl n_rollouts=4 n_reference=2 \
+	  reference_iterations=100 curve_checkpoints=3 hydra.run.dir=runs/demo/eval
+
+# Trajectory optimisation only: 4 biped tasks, video into runs/demo-optimize/.
+demo-optimize: install
+	$(VENV)/bin/cio-optimize experiment=biped n_tasks=4 hydra.run.dir=runs/demo-optimize
 
 demo-swimmer: install
 	$(VENV)/bin/cio-optimize experiment=swimmer n_tasks=4 hydra.run.dir=runs/demo-swimmer

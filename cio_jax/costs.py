@@ -36,6 +36,7 @@ from cio_jax.trajectory import Trajectory
 
 
 SCUFF_HEIGHT = 0.04  # m: below this a contact point should not glide horizontally
+CLEARANCE_HEIGHT = 0.08  # m: (ours) a moving contact point should clear this height
 
 
 @jax.tree_util.register_dataclass
@@ -51,6 +52,8 @@ class CostWeights:
     friction: float = 1e3
     slip: float = 1e3
     scuff: float = 30.0
+    flight: float = 0.0
+    clearance: float = 0.0
     force: float = 1e-3
     limits: float = 1e3
     acceleration: float = 1e-1
@@ -140,6 +143,9 @@ def dynamics_residual(ch: Character, window: Trajectory, t, p: CostParams) -> ja
             jnp.sqrt(w.friction * s) * jnp.maximum(-fn, 0.0),
             jnp.sqrt(w.slip * s) * (jnp.maximum(fn, 0.0)[:, None] * point_vel[:, :2]).reshape(-1),
             jnp.sqrt(w.scuff * s) * (jnp.maximum(1.0 - height / SCUFF_HEIGHT, 0.0)[:, None]
+                                     * point_vel[:, :2]).reshape(-1),
+            jnp.sqrt(w.flight) * jnp.maximum(jnp.min(height), 0.0)[None],
+            jnp.sqrt(w.clearance) * (jnp.maximum(1.0 - height / CLEARANCE_HEIGHT, 0.0)[:, None]
                                      * point_vel[:, :2]).reshape(-1),
         ]
     return jnp.concatenate(parts)

@@ -38,3 +38,25 @@ def write_json(path: pathlib.Path, obj: Any) -> None:
 def require(cond: bool, message: str) -> None:
     if not cond:
         raise SystemExit(f"config error: {message}")
+
+
+CONFIG_DIR = str(pathlib.Path(__file__).resolve().parents[2] / "experiments")
+
+
+def hydra_entry(config_name: str, run):
+    """A console-script `main()` for `run(cfg, out_dir)` with the Hydra config
+    `experiments/<config_name>.yaml`; the run dir is Hydra's output dir."""
+    import sys
+
+    import hydra
+
+    @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name=config_name)
+    def _main(cfg) -> None:
+        out_dir = pathlib.Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        run(cfg, out_dir)
+
+    def main() -> None:
+        sys.exit(_main())
+
+    return main

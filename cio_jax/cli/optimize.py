@@ -9,17 +9,12 @@ from __future__ import annotations
 
 import json
 import pathlib
-import sys
 import time
 
-import hydra
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from cio_jax.cli.common import build_weights, configure_jax, require, write_json
-
-CONFIG_DIR = str(pathlib.Path(__file__).resolve().parents[2] / "experiments")
-
+from cio_jax.cli.common import build_weights, configure_jax, hydra_entry, require, write_json
 
 def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     configure_jax(cfg.x64, cfg.get("compilation_cache"))
@@ -117,15 +112,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     return result
 
 
-@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="optimize")
-def _main(cfg: DictConfig) -> None:
-    out_dir = pathlib.Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    run(cfg, out_dir)
-
-
-def main() -> None:
-    sys.exit(_main())
+main = hydra_entry("optimize", run)
 
 
 if __name__ == "__main__":

@@ -14,16 +14,11 @@ from __future__ import annotations
 
 import json
 import pathlib
-import sys
 import time
 
-import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from cio_jax.cli.common import build_weights, configure_jax, require, write_json
-
-CONFIG_DIR = str(pathlib.Path(__file__).resolve().parents[2] / "experiments")
-
+from cio_jax.cli.common import build_weights, configure_jax, hydra_entry, require, write_json
 
 def build_setup(cfg: DictConfig):
     """The library objects of a training config (shared with cio-eval)."""
@@ -156,15 +151,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     return summary
 
 
-@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="train")
-def _main(cfg: DictConfig) -> None:
-    out_dir = pathlib.Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    run(cfg, out_dir)
-
-
-def main() -> None:
-    sys.exit(_main())
+main = hydra_entry("train", run)
 
 
 if __name__ == "__main__":

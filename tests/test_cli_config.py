@@ -1,0 +1,37 @@
+"""Config errors of the training CLI name the field and the allowed values (no XLA
+tracebacks): Hydra's composed config → `cio_jax.cli.train.build_setup`."""
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from cio_jax.cli.common import CONFIG_DIR
+from cio_jax.cli.train import build_setup
+
+
+def _cfg(*overrides):
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        return compose(config_name="train", overrides=list(overrides))
+
+
+def test_defaults_compose():
+    cfg = _cfg("experiment=swimmer", "ablation=no_gains")
+    assert cfg.character == "swimmer" and cfg.outer.use_gains is False and cfg.ablation_name == "no_gains"
+    assert _cfg("ablation=no_noise").policy.hidden_noise == 0.0
+    assert _cfg("ablation=no_joint").outer.joint is False
+
+
+@pytest.mark.parametrize("override,message", [
+    ("n_branches=-1", "n_branches must be an integer >= 0"),
+    ("n_trials=0", "n_trials must be an integer >= 1"),
+    ("policy.hidden=0", "policy.hidden: must be an integer >= 1"),
+    ("outer.lam=0", "lam: must be > 0"),
+    ("outer.alpha=-1", "alpha: must be >= 0"),
+    ("regression.batch_size=0", "regression.batch_size"),
+    ("+weights.wings=1", "weights: unknown field(s) ['wings']"),
+    ("execution.iterations=0", "execution.iterations"),
+])
+def test_bad_values_are_named(override, message):
+    cfg = _cfg("experiment=swimmer", override)
+    with pytest.raises(SystemExit, match="config error") as err:
+        build_setup(cfg)
+    assert message in str(err.value)

@@ -345,11 +345,13 @@ def inverse_band(l: BandedCholesky) -> BandedMatrix:
     def step(window, inputs):
         diag, g = inputs  # L[i, i] [n, n], L[i+1+p, i] [b, n, n]
         # U[q] = Z[i, i+1+q] = −L_ii^{-T} Σ_p g[p]ᵀ W[p, q]
-        sums = jnp.einsum("pji,pqjk->qik", g, window)
-        upper = -jax.vmap(lambda s: jsl.solve_triangular(diag, s, lower=True, trans=1))(sums)
+        # one triangular solve per row (L_ii⁻¹), the rest are products: independent
+        # batched LAPACK calls running concurrently can deadlock jaxlib's CPU pool
         inv_diag = jsl.solve_triangular(diag, eye, lower=True)
+        sums = jnp.einsum("pji,pqjk->qik", g, window)
+        upper = -jnp.einsum("ji,qjk->qik", inv_diag, sums)
         rhs = inv_diag - jnp.einsum("pji,pkj->ik", g, upper)
-        z_ii = jsl.solve_triangular(diag, rhs, lower=True, trans=1)
+        z_ii = inv_diag.T @ rhs
         z_ii = 0.5 * (z_ii + z_ii.T)
         new = jnp.zeros_like(window)
         new = new.at[0, 0].set(z_ii)
@@ -365,3 +367,33 @@ def inverse_band(l: BandedCholesky) -> BandedMatrix:
     for d in range(1, b + 1):
         out.append(_shift_down(jnp.swapaxes(upper_z[:, d - 1], -1, -2), d))
     return BandedMatrix(jnp.stack(out, axis=1))
+
+
+def spd_solve(a, b) -> jax.Array:
+    """x = a⁻¹ b for a symmetric positive-definite a [m, m], b [m, k], by a Cholesky
+    factorisation written in plain JAX ops (`lax.fori_loop` over columns).
+
+    Not `jnp.linalg.solve`: jaxlib 0.10's CPU LAPACK kernels split a batch over XLA's
+    intra-op thread pool and block until it is done, and two such batched calls running
+    concurrently in one program deadlock a 2-thread pool (observed in the outer step)."""
+    m = a.shape[-1]
+    idx = jnp.arange(m)
+
+    def column(j, l):
+        prev = jnp.where(idx < j, l[j], 0.0)  # L[j, :j]
+        d = jnp.sqrt(a[j, j] - prev @ prev)
+        col = (a[:, j] - l @ prev) / d
+        col = jnp.where(idx > j, col, jnp.where(idx == j, d, 0.0))
+        return l.at[:, j].set(col)
+
+    l = jax.lax.fori_loop(0, m, column, jnp.zeros_like(a))
+
+    def forward(i, y):  # L y = b
+        return y.at[i].set((b[i] - l[i] @ jnp.where(idx[:, None] < i, y, 0.0)) / l[i, i])
+
+    def backward(k, x):  # Lᵀ x = y
+        i = m - 1 - k
+        return x.at[i].set((y[i] - l[:, i] @ jnp.where(idx[:, None] > i, x, 0.0)) / l[i, i])
+
+    y = jax.lax.fori_loop(0, m, forward, jnp.zeros_like(b))
+    return jax.lax.fori_loop(0, m, backward, jnp.zeros_like(b))

@@ -23,7 +23,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from cio_jax import configuration, costs, observation, physics, policy as policy_lib
+from cio_jax import banded, configuration, costs, observation, physics, policy as policy_lib
 from cio_jax.character import Character
 from cio_jax.costs import CostParams, CostWeights, TaskData
 from cio_jax.trajectory import Trajectory
@@ -105,7 +105,7 @@ def control_step(ch: Character, pconfig: policy_lib.PolicyConfig, econfig: ExecC
         jac = jax.jacfwd(residual)(z)
         h = jac.T @ jac
         h = h + econfig.damping * jnp.diag(jnp.diag(h) + 1e-9)
-        z_new = z - jnp.linalg.solve(h, jac.T @ r)
+        z_new = z - banded.spd_solve(h, (jac.T @ r)[:, None])[:, 0]
         better = jnp.sum(residual(z_new) ** 2) < jnp.sum(r**2)
         return jnp.where(better, z_new, z), None
 

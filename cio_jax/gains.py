@@ -44,7 +44,8 @@ def woodbury_gain(z_local, s_x, a_x, lam) -> jax.Array:
     """a_X Z s_Xᵀ (s_X Z s_Xᵀ + I/λ)⁻¹ with Z [m, m], s_X [ds, m], a_X [da, m]."""
     b = z_local @ s_x.T
     p = s_x @ b + jnp.eye(s_x.shape[0], dtype=b.dtype) / lam
-    return jnp.linalg.solve(p, (a_x @ b).T).T
+    p = 0.5 * (p + p.T)
+    return banded.spd_solve(p, (a_x @ b).T).T
 
 
 def direct_gain(hessian_dense, s_x_full, a_x_full, lam) -> jax.Array:
@@ -68,28 +69,31 @@ def _state_action_jacobians(problem, ch, window, start, params, first):
 def feedback_gains(problem: solver.BandedLeastSquares, ch: Character, x, params,
                    factor: banded.BandedCholesky, lam) -> jax.Array:
     """a_s [T, da, ds] for one task at trajectory x; `factor` is the Cholesky factor of
-    the optimizer's Hessian at x (`solver.hessian_factor`)."""
+    the optimizer's Hessian at x (`solver.hessian_factor`).
+
+    All T time steps in one batch: step t uses the window of steps (t−1, t, t+1), and
+    t = 0 the window (0, 1, 2), whose third step s⁰ and a⁰ do not read."""
     S, n = problem.n_steps, problem.tangent_size
     T = S - 1
+    if T < 2:
+        raise ValueError(f"feedback gains need a horizon >= 2, got {T}")
     ds, da = observation.sizes(ch, n - ch.nv - 3 * ch.n_contacts)
     z_band = banded.inverse_band(factor)
-
-    # t = 0: steps (0, 1)
+    # Jacobians of (s^t, a^t) w.r.t. the window's steps: t = 0 on (0, 1), padded to 3 steps
     w0 = jax.tree.map(lambda a: a[:2], x)
-    jac0 = _state_action_jacobians(problem, ch, w0, jnp.asarray(0), params, True).reshape(ds + da, 2 * n)
-    g0 = woodbury_gain(local_inverse(z_band, (0, 1)), jac0[:ds], jac0[ds:], lam)
-    if T < 2:
-        return g0[None]
-
-    # t = 1 … T−1: steps (t−1, t, t+1)
-    starts = np.arange(T - 1)
-    idx = starts[:, None] + np.arange(3)[None, :]
+    jac0 = _state_action_jacobians(problem, ch, w0, jnp.asarray(0), params, True)
+    jac0 = jnp.concatenate([jac0, jnp.zeros_like(jac0[:, :1])], axis=1)
+    rest = np.arange(T - 1)
+    idx = rest[:, None] + np.arange(3)[None, :]
     windows = jax.tree.map(lambda a: a[idx], x)
+    jac_rest = jax.vmap(lambda w, st: _state_action_jacobians(problem, ch, w, st, params, False))(
+        windows, jnp.asarray(rest))
+    jacs = jnp.concatenate([jac0[None], jac_rest]).reshape(T, ds + da, 3 * n)
+    starts = jnp.asarray(np.concatenate([[0], rest]))
 
-    def one(window, start):
-        jac = _state_action_jacobians(problem, ch, window, start, params, False).reshape(ds + da, 3 * n)
-        steps = start + jnp.arange(3)
-        return woodbury_gain(local_inverse(z_band, steps), jac[:ds], jac[ds:], lam)
+    # one batched solve for all t (see `spd_solve`)
+    def one(jac, start):
+        z_local = local_inverse(z_band, start + jnp.arange(3))
+        return woodbury_gain(z_local, jac[:ds], jac[ds:], lam)
 
-    rest = jax.vmap(one)(windows, jnp.asarray(starts))
-    return jnp.concatenate([g0[None], rest])
+    return jax.vmap(one)(jacs, starts)

@@ -187,3 +187,12 @@ def test_inverse_band_matches_dense_inverse(problem):
     assert z.blocks.shape == (K, b + 1, n, n)
     z_ref = _lower_blocks_from_dense(np.linalg.inv(problem["a_dense"]), K, b, n)
     np.testing.assert_allclose(z.blocks, z_ref, **TOL)
+
+
+def test_spd_solve_matches_numpy():
+    """The LAPACK-free SPD solve (used inside compiled steps) against numpy (1e-10)."""
+    rng = np.random.default_rng(5)
+    a = rng.standard_normal((9, 9))
+    a = a @ a.T + 0.5 * np.eye(9)
+    b = rng.standard_normal((9, 4))
+    np.testing.assert_allclose(banded.spd_solve(jnp.asarray(a), jnp.asarray(b)), np.linalg.solve(a, b), **TOL)

@@ -1,5 +1,7 @@
 # @package _global_
-n_trials: 8
+# Sized for this 2-core CPU: N = 16 segments, 400 outer steps of 2 LM iterations
+# (200 of plain CIO = 400 LM iterations, then 200 joint steps).
+n_trials: 4
 n_branches: 3
 outer_iterations: 400
 outer:

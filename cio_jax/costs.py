@@ -13,6 +13,12 @@ Physics (soft, scaled by the continuation factor `physics_scale` ∈ (0, 1]):
     slip      max(f_n, 0)/m g · v_c,xy           no sliding under load
     scuff     max(1 − d_c/4 cm, 0) · v_c,xy      (ours) no gliding along the ground
                                                  unloaded either: a foot moves by lifting
+    flight    max(min_c d_c, 0)                  (ours, unscaled) walking, not hopping: at every
+                                                 physics step some contact point is on the
+                                                 ground (the optimiser otherwise ends the
+                                                 horizon with a hop onto the goal)
+    clearance max(1 − d_c/8 cm, 0) · v_c,xy      (ours, unscaled) a moving point clears 8 cm: short,
+                                                 low shuffles cost more than lifted swings
 Effort and regularisation: torque τ_act, force f_c, joint limits, acceleration,
 root height and uprightness (posture), memory r; progress (ours): the root stays near
 start + (t/T)(goal − start), which spreads the motion over the horizon instead of a lunge
@@ -52,8 +58,8 @@ class CostWeights:
     friction: float = 1e3
     slip: float = 1e3
     scuff: float = 30.0
-    flight: float = 0.0
-    clearance: float = 0.0
+    flight: float = 0.0  # biped: experiments/experiment/biped.yaml sets it
+    clearance: float = 0.0  # biped: experiments/experiment/biped.yaml sets it
     force: float = 1e-3
     limits: float = 1e3
     acceleration: float = 1e-1

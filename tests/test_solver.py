@@ -34,6 +34,7 @@ FD_EPS = 1e-6
 TERM_WEIGHTS = {
     "initial": {"initial"},
     "dynamics": {"root", "torque", "penetration", "complementarity", "friction", "slip", "scuff",
+                 "flight", "clearance",
                  "acceleration"},
     "step": {"force", "progress", "limits", "height", "upright", "memory"},
     "final": {"goal", "heading", "final_velocity", "final_stance"},

@@ -1,6 +1,9 @@
 # @package _global_
 character: biped
-weights: {}             # overrides of cio_jax.costs.CostWeights fields
+weights:                # overrides of cio_jax.costs.CostWeights fields
+  flight: 1.0e4         # walk, don't hop: some contact point on the ground at every physics step
+  clearance: 30.0       # a moving contact point clears 8 cm (lifted swings, not low shuffles)
+  final_stance: 1.0e4   # all contact points on the ground at T (default 1e2 let the run end in a hop)
 criteria:               # acceptance thresholds counted in metrics.json summary.n_pass
   goal_distance: ["<=", 0.10]
   heading_error_deg: ["<=", 15.0]
@@ -12,4 +15,4 @@ criteria:               # acceptance thresholds counted in metrics.json summary.
   min_height_ratio: [">=", 0.7]
   max_tilt_deg: ["<=", 30.0]
   min_swing_steps: 4
-iterations: 250         # measured: 150 → 8/16 tasks pass, 250 → 10/16 (seed 0)
+iterations: 250         # seed 0: 150 → 8/16 pass, 250 → 10/16 with the default weights; with flight/clearance/final_stance above: 200 → 11/16, 250 → 12/16 (in-process sweep, same metrics code)

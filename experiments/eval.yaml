@@ -23,4 +23,5 @@ hydra:
   run:
     dir: runs/eval/${now:%Y-%m-%d_%H-%M-%S}
   job:
+    name: eval
     chdir: false

@@ -27,4 +27,5 @@ hydra:
   run:
     dir: runs/optimize/${character}/${now:%Y-%m-%d_%H-%M-%S}
   job:
+    name: optimize
     chdir: false

@@ -49,4 +49,5 @@ hydra:
     dir: runs/train-sweep/${character}/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_h${policy.hidden}_l${policy.layers}
   job:
+    name: train
     chdir: false

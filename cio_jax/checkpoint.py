@@ -35,3 +35,11 @@ def load(path):
     with open(path, "rb") as fh:
         payload = pickle.load(fh)
     return jax.tree.map(jax.numpy.asarray, payload["tree"]), payload["meta"]
+
+
+def load_like(path, template):
+    """(tree with the structure of `template` — NamedTuples, optax states — and the
+    checkpoint's arrays, meta). Pickled NamedTuple classes are rebuilt from `template`, so
+    a restored state feeds a compiled function made for `template` without retracing."""
+    tree, meta = load(path)
+    return jax.tree.unflatten(jax.tree.structure(template), jax.tree.leaves(tree)), meta

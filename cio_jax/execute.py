@@ -101,8 +101,7 @@ def control_step(ch: Character, pconfig: policy_lib.PolicyConfig, econfig: ExecC
     z0 = jnp.concatenate([des.v, des.f.reshape(-1), state.r + des.r_rate * ch.dt])
 
     def gn(z, _):
-        r = residual(z)
-        jac = jax.jacfwd(residual)(z)
+        jac, r = jax.jacfwd(lambda y: (residual(y),) * 2, has_aux=True)(z)  # r from the primal pass
         h = jac.T @ jac
         h = h + econfig.damping * jnp.diag(jnp.diag(h) + 1e-9)
         z_new = z - banded.spd_solve(h, (jac.T @ r)[:, None])[:, 0]

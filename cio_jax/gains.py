@@ -25,9 +25,9 @@ from cio_jax.character import Character
 
 
 def local_inverse(z_band: banded.BandedMatrix, steps) -> jax.Array:
-    """Z restricted to `steps` (w consecutive indices, w ≤ b + 1): [w n, w n]."""
+    """Z restricted to `steps` [w] (consecutive indices, w ≤ b + 1): [w n, w n]."""
     blocks = z_band.blocks
-    w = len(steps) if isinstance(steps, (list, tuple)) else steps.shape[0]
+    w = steps.shape[0]
     rows = []
     for i in range(w):
         row = []

@@ -62,8 +62,7 @@ def test_resume_equals_uninterrupted(setup, uninterrupted, tmp_path):
     final, _ = uninterrupted
     half = training.train(setup["step"], setup["state0"], SEED, 1)
     checkpoint.save(tmp_path / "ckpt.pkl", half, {"iteration": 1})
-    loaded, meta = checkpoint.load(tmp_path / "ckpt.pkl")
-    restored = jax.tree.unflatten(jax.tree.structure(setup["state0"]), jax.tree.leaves(loaded))
+    restored, meta = checkpoint.load_like(tmp_path / "ckpt.pkl", setup["state0"])
     assert meta["iteration"] == 1
     resumed = training.train(setup["step"], restored, SEED, 3)
     for a, b in zip(jax.tree.leaves(final), jax.tree.leaves(resumed)):

@@ -18,16 +18,8 @@ import time
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from cio_jax import checkpoint as checkpoint_lib
 from cio_jax.cli.common import configure_jax, hydra_entry, require, write_json
-
-def _restore(path, template):
-    import jax
-
-    from cio_jax import checkpoint
-
-    loaded, meta = checkpoint.load(path)
-    return jax.tree.unflatten(jax.tree.structure(template), jax.tree.leaves(loaded)), meta
-
 
 def _curve_checkpoints(ckpt: pathlib.Path, count: int) -> list[pathlib.Path]:
     files = sorted((ckpt.parent / "checkpoints").glob("iter_*.pkl"))
@@ -71,8 +63,6 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     ckpt = pathlib.Path(str(cfg.checkpoint)).expanduser()
     require(ckpt.is_file(), f"checkpoint: no file {str(ckpt)!r}")
     require(isinstance(cfg.n_rollouts, int) and cfg.n_rollouts >= 1, f"n_rollouts must be an integer >= 1, got {cfg.n_rollouts!r}")
-    from cio_jax import checkpoint as checkpoint_lib
-
     _, meta = checkpoint_lib.load(ckpt)
     train_cfg = OmegaConf.create(meta["config"])
     if cfg.execution is not None:
@@ -80,7 +70,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     setup, ecfg = build_setup(train_cfg)
     ch, ocfg = setup.ch, setup.config
     template = outer.init_state(setup, jax.random.PRNGKey(0))
-    state, meta = _restore(ckpt, template)
+    state, meta = checkpoint_lib.load_like(ckpt, template)
     horizon = ocfg.horizon
     steps = int(cfg.steps) if cfg.steps is not None else 2 * horizon + horizon // 2
     switch = int(cfg.switch_step) if cfg.switch_step is not None else horizon
@@ -118,7 +108,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
 
     curve = []
     for path in _curve_checkpoints(ckpt, int(cfg.curve_checkpoints)):
-        st, m = _restore(path, template)
+        st, m = checkpoint_lib.load_like(path, template)
         r = rollout(st.policy, setup.weights, first.q_init, first.goals, first.headings)
         e = evaluate.joint_position_error(ch, r.q, ref.q)
         curve.append({"iteration": int(m["iteration"]), "joint_position_error": float(np.nanmean(e)),

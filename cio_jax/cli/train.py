@@ -83,8 +83,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     train_s_before = 0.0
     if cfg.resume and ckpt_path.is_file():
         template = outer.init_state(setup, jax.random.PRNGKey(0))
-        loaded, meta = checkpoint.load(ckpt_path)
-        state = jax.tree.unflatten(jax.tree.structure(template), jax.tree.leaves(loaded))
+        state, meta = checkpoint.load_like(ckpt_path, template)
         train_s_before = float(meta.get("train_s", 0.0))
         done = int(state.iteration)
         rows = [json.loads(line) for line in metrics_path.read_text().splitlines()] if metrics_path.exists() else []

@@ -2,6 +2,7 @@
 # Pick the character with `experiment=<name>` (files in experiments/experiment/).
 defaults:
   - _self_              # base values first: the experiment file overrides them
+  - weights: default    # every CostWeights field (so weights.<name>=<value> overrides any)
   - experiment: biped
 
 seed: 0

@@ -3,6 +3,7 @@
 # its training sizes from training/<name>.yaml); `ablation=no_joint|no_noise|no_gains`.
 defaults:
   - _self_
+  - weights: default    # every CostWeights field (so weights.<name>=<value> overrides any)
   - experiment: biped
   - training: ${experiment}
   - ablation: none
@@ -31,8 +32,9 @@ policy:
   hidden_noise: 0.01      # σ_γ (paper)
   spectral_radius: 1.05
 regression:
-  learning_rate: 1.0e-3
+  learning_rate: 1.0e-4   # 1e-3 made the fit worse pass after pass (Adam jitter)
   batch_size: 64
+  epochs: 20              # sweeps over all samples per outer step (paper's totals: ~50)
 execution:                # used by the test rollouts logged while training (cio-eval has its own)
   iterations: 4
   track_weight: 10.0

@@ -27,6 +27,8 @@ def test_defaults_compose():
     ("outer.lam=0", "lam: must be > 0"),
     ("outer.alpha=-1", "alpha: must be >= 0"),
     ("regression.batch_size=0", "regression.batch_size"),
+    ("regression.epochs=0", "regression.epochs"),
+    ("weights.scuff=-1", "weights.scuff: must be a number >= 0"),
     ("+weights.wings=1", "weights: unknown field(s) ['wings']"),
     ("execution.iterations=0", "execution.iterations"),
 ])
@@ -35,3 +37,21 @@ def test_bad_values_are_named(override, message):
     with pytest.raises(SystemExit, match="config error") as err:
         build_setup(cfg)
     assert message in str(err.value)
+
+
+def test_every_weight_is_overridable():
+    """experiments/weights/default.yaml lists every CostWeights field at its default, so
+    `weights.<name>=<value>` works for any of them (cio-optimize and cio-train)."""
+    import dataclasses
+
+    from cio_jax.costs import CostWeights
+
+    cfg = _cfg("experiment=swimmer")
+    for f in dataclasses.fields(CostWeights):
+        if f.name not in ("height", "upright", "acceleration"):  # the swimmer's own values
+            assert cfg.weights[f.name] == f.default, f.name
+    assert cfg.weights.height == 0.0
+    assert _cfg("experiment=biped", "weights.scuff=100").weights.scuff == 100.0
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        opt = compose(config_name="optimize", overrides=["weights.torque=0.5"])
+    assert opt.weights.torque == 0.5 and opt.weights.flight == 1e4

@@ -22,7 +22,7 @@ SEED = 3
 def setup(hopper):
     cfg = outer.OuterConfig(horizon=T, n_memory=1, to_iterations=1, warmup=1,
                             policy=policy.PolicyConfig(hidden=8, layers=2),
-                            regression=regression.RegressionConfig(batch_size=8))
+                            regression=regression.RegressionConfig(learning_rate=1e-3, batch_size=8, epochs=1))
     segs = segments.make_segments(hopper, jax.random.PRNGKey(0), 2, 1, T, distance=0.3)
     s = outer.make_setup(hopper, cfg, segs)
     traces = []

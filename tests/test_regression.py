@@ -41,3 +41,25 @@ def test_targets_use_gains():
     assert smp.inputs.shape == (6, 4) and smp.targets.shape == (6, 2)
     np.testing.assert_allclose(smp.targets, 3.0)  # 1 + 0.5 · 4
     np.testing.assert_allclose(smp.inputs, 1.0)
+
+
+def test_epochs_equal_repeated_sweeps():
+    """`epochs=10` is ten sweeps in one call: its error after one call is far below one
+    sweep's (same samples, same start), and an invalid value names the field."""
+    rng = np.random.default_rng(1)
+    s = jnp.asarray(rng.normal(size=(256, 5)))
+    a = jnp.sin(s[:, :2] * 2.0)
+    samples = regression.noisy_samples(s, a, jnp.zeros_like(s), jnp.zeros((256, 2, 5)))
+    cfg = policy.PolicyConfig(hidden=32, layers=2)
+    pol = policy.init(cfg, jax.random.PRNGKey(0), 5, 2, policy.normalizer(s, a, 0.05))
+    errors = {}
+    for epochs in (1, 10):
+        rcfg = regression.RegressionConfig(learning_rate=1e-2, batch_size=32, epochs=epochs)
+        res = regression.regression_pass(cfg, rcfg, pol, regression.optimizer(rcfg).init(pol.net), samples,
+                                         jax.random.PRNGKey(0), 10.0, 1e-2)
+        errors[epochs] = float(regression.error(cfg, res.policy, samples))
+    # 80 Adam steps against 8 (measured: 0.79 → 0.19 in float32); half is a loose bound
+    assert errors[10] < 0.5 * errors[1], errors
+    import pytest
+    with pytest.raises(ValueError, match="regression.epochs"):
+        regression.RegressionConfig(epochs=0).validate()

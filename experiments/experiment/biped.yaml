@@ -15,4 +15,7 @@ criteria:               # acceptance thresholds counted in metrics.json summary.
   min_height_ratio: [">=", 0.7]
   max_tilt_deg: ["<=", 30.0]
   min_swing_steps: 4
+continuation:           # task first, physics stronger: the scale ramps 0.01 → 1 over 150 iterations
+  start: 0.01           # seed 0, 250 iterations: 15/16 pass (12/16 without continuation; with
+  ramp_iterations: 150  # scuff = clearance = 100 instead, 12/16): stuck tasks shuffled one foot
 iterations: 250         # seed 0: 150 → 8/16 pass, 250 → 10/16 with the default weights; with flight/clearance/final_stance above: 200 → 11/16, 250 → 12/16 (in-process sweep, same metrics code)

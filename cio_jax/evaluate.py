@@ -111,13 +111,15 @@ def rollout_metrics(ch: Character, ro: execute.Rollout, cases: TestCases, succes
 
 
 def reference_trajectories(ch: Character, cases: TestCases, horizon: int, n_memory: int, iterations: int,
-                           weights: CostWeights = CostWeights()):
-    """Plain CIO from each test case's start to its first goal (the joint-error reference)."""
+                           weights: CostWeights = CostWeights(), continuation_start: float = 1.0,
+                           ramp_iterations: int = 0):
+    """Plain CIO from each test case's start to its first goal (the joint-error reference),
+    with the experiment's continuation."""
     n = cases.q_init.shape[0]
     tasks = TaskData(q_init=cases.q_init, v_init=jnp.zeros((n, ch.nv), cases.q_init.dtype),
                      goal=cases.goals[:, 0], heading=cases.headings[:, 0])
     prob = problem_lib.make_problem(ch, horizon, n_memory)
-    return problem_lib.optimize_tasks(prob, ch, tasks, weights, iterations).x
+    return problem_lib.optimize_tasks(prob, ch, tasks, weights, iterations, continuation_start, ramp_iterations).x
 
 
 def joint_position_error(ch: Character, q_rollout, q_reference) -> np.ndarray:

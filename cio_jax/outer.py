@@ -10,7 +10,8 @@
     4. one regression pass over all (s + ε, a + a_s ε) with ε frozen (`regression.py`)
 
 Coupling starts after `warmup` outer steps (α = 0 before: plain CIO from the trivial
-initialisation, the paper's "optimal trajectories" to start from); the normaliser of
+initialisation, the paper's "optimal trajectories" to start from, with cio-optimize's
+physics continuation if `continuation_ramp` > 0); the normaliser of
 the network tracks the data until then and is frozen after. Everything that changes
 between iterations is a leaf of `TrainState` or the key, so the step compiles once.
 
@@ -47,6 +48,8 @@ class OuterConfig:
     joint: bool = True  # False: ablation no_joint (trajectories never see the policy)
     use_gains: bool = True  # False: ablation no_gains (a_s = 0)
     mu0: float = 1e-2
+    continuation_start: float = 1.0  # physics scale at LM iteration 0 (cio-optimize's continuation)
+    continuation_ramp: int = 0  # LM iterations (outer steps × to_iterations) to reach scale 1
     policy: policy_lib.PolicyConfig = policy_lib.PolicyConfig()
     regression: regression.RegressionConfig = regression.RegressionConfig()
 
@@ -55,7 +58,9 @@ class OuterConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"{name}: must be an integer >= 1, got {v!r}")
-        for name in ("n_memory", "warmup"):
+        if not 0 < self.continuation_start <= 1:
+            raise ValueError(f"continuation_start: must be in (0, 1], got {self.continuation_start}")
+        for name in ("n_memory", "warmup", "continuation_ramp"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):
                 raise ValueError(f"{name}: must be an integer >= 0, got {v!r}")
@@ -133,7 +138,8 @@ def task_params(setup: Setup, state: TrainState, key, alpha):
     dtype = state.mu.dtype
     tasks, ptask = segments_lib.initial_states(ch, setup.segments, state.x, cfg.n_memory, dtype)
     noise = cfg.sensor_noise * jax.random.normal(key, (n, cfg.horizon, ds), dtype)
-    scale = jnp.ones((), dtype)
+    lm_iteration = state.iteration * cfg.to_iterations
+    scale = jnp.asarray(problem_lib.continuation(lm_iteration, cfg.continuation_start, cfg.continuation_ramp), dtype)
     params = coupling.CouplingParams(
         cost=CostParams(tasks, setup.weights, scale), ptask=ptask, policy=state.policy, noise=noise,
         gains=state.gains if cfg.use_gains else jnp.zeros_like(state.gains),

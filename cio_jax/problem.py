@@ -61,11 +61,14 @@ def make_problem(ch: Character, horizon: int, n_memory: int = 0) -> solver.Bande
     )
 
 
-def continuation(iteration: int, start: float, ramp_iterations: int) -> float:
-    """Physics scale: geometric ramp from `start` to 1 over `ramp_iterations` (ours)."""
+def continuation(iteration, start: float, ramp_iterations: int):
+    """Physics scale: geometric ramp from `start` to 1 over `ramp_iterations` (ours).
+    A Python int gives a float; a traced iteration (inside jit) gives an array."""
     if ramp_iterations <= 0 or start >= 1.0:
         return 1.0
-    return float(min(1.0, start ** max(0.0, 1.0 - iteration / ramp_iterations)))
+    if isinstance(iteration, int):
+        return float(min(1.0, start ** max(0.0, 1.0 - iteration / ramp_iterations)))
+    return jnp.minimum(1.0, start ** jnp.maximum(0.0, 1.0 - iteration / ramp_iterations))
 
 
 def batched_iterate(problem: solver.BandedLeastSquares):

@@ -15,6 +15,9 @@ max_heading_offset_deg: 45.0
 n_trials: 8               # trials from the reference pose ...
 n_branches: 3             # ... each with this many branched segments: N = n_trials (1 + n_branches)
 outer_iterations: 300     # outer steps (TO iterations + gains + one regression pass each)
+continuation:             # physics scale ramp of the warm-up CIO, in LM iterations (as cio-optimize;
+  start: 1.0              #   experiment/<name>.yaml may set it)
+  ramp_iterations: 0
 outer:
   to_iterations: 2        # LM iterations per outer step (METHOD: 1-10)
   warmup: 150             # outer steps of plain CIO before the policy coupling starts

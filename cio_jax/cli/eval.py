@@ -101,7 +101,8 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     first = evaluate.TestCases(cases.q_init[:n_ref], cases.goals[:n_ref, :horizon], cases.headings[:n_ref, :horizon], switch)
     print(f"[cio-eval] reference: CIO of {n_ref} test starts to their first goal ({ref_iters} iterations)...", flush=True)
     t1 = time.perf_counter()
-    ref = evaluate.reference_trajectories(ch, first, horizon, 0, ref_iters, setup.weights)
+    ref = evaluate.reference_trajectories(ch, first, horizon, 0, ref_iters, setup.weights,
+                                          setup.config.continuation_start, setup.config.continuation_ramp)
     jax.block_until_ready(ref)
     reference_s = time.perf_counter() - t1
     jpe = evaluate.joint_position_error(ch, ro.q[:n_ref], ref.q)

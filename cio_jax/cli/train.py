@@ -39,6 +39,8 @@ def build_setup(cfg: DictConfig):
         pcfg = policy.PolicyConfig(**OmegaConf.to_container(cfg.policy))
         rcfg = regression.RegressionConfig(**OmegaConf.to_container(cfg.regression))
         ocfg = outer.OuterConfig(horizon=cfg.horizon, policy=pcfg, regression=rcfg,
+                                 continuation_start=float(OmegaConf.select(cfg, "continuation.start", default=1.0)),
+                                 continuation_ramp=int(OmegaConf.select(cfg, "continuation.ramp_iterations", default=0)),
                                  **OmegaConf.to_container(cfg.outer))
         ecfg = execute.ExecConfig(**OmegaConf.to_container(cfg.execution))
         segs = segments.make_segments(ch, jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1), cfg.n_trials,

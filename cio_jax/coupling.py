@@ -6,6 +6,8 @@ For one task with trajectory X (S = T + 1 steps), current policy θ̄, frozen se
     policy    √α ((a^t + a_s^t ε^t) − π_θ̄(s^t + ε^t))     t = 0 … T−1
     proximal  √η (x_k ⊖ x̄_k)                              k = 0 … T
     memory    √w_initial (r^0 − r_init)                   (the segment's initial memory)
+    dynamics_start  the dynamics residual of step 0, entering with the segment's incoming
+              velocity (ours; plain CIO starts its physics at step 1)
 
 with s^t, a^t from `observation.window_state_action`: s^t reads steps t−1 and t (t = 0
 takes the previous velocity and forces from the segment's initial state), a^t steps t and
@@ -24,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax import configuration, observation, policy as policy_lib, solver
+from cio_jax import configuration, costs, observation, policy as policy_lib, solver
 from cio_jax.character import Character
 from cio_jax.costs import CostParams
 from cio_jax.trajectory import Trajectory
@@ -81,6 +83,18 @@ def _proximal_residual(ch, window, k, p: CouplingParams):
     ])
 
 
+def _start_dynamics_residual(ch, window, start, p: CouplingParams):
+    """Physics of step 0 (ours): window (q^{−1}, q^0, q^1) with q^{−1} = q^0 ⊖ v_prev Δt,
+    the segment's incoming velocity. Plain CIO has no dynamics at step 0 (its soft
+    initial velocity lets a trajectory start with a jump); the execution has them at every
+    step, so without this the policy learns a first step it cannot execute."""
+    q_prev = configuration.integrate(ch, window.q[0], -p.ptask.v_prev * ch.dt)
+    w3 = Trajectory(q=jnp.stack([q_prev, window.q[0], window.q[1]]),
+                    f=jnp.stack([window.f[0], window.f[0], window.f[1]]),
+                    r=jnp.stack([window.r[0], window.r[0], window.r[1]]))
+    return costs.dynamics_residual(ch, w3, jnp.asarray(0), p.cost)
+
+
 def _memory_residual(window, start, p: CouplingParams):
     return jnp.sqrt(p.cost.weights.initial) * (window.r[0] - p.ptask.r_init)
 
@@ -96,6 +110,7 @@ def augmented_problem(base: solver.BandedLeastSquares, ch: Character,
         for t in base.terms)
     extra = [
         solver.WindowTerm("policy_start", 2, (0,), functools.partial(_policy_residual, ch, config, True)),
+        solver.WindowTerm("dynamics_start", 2, (0,), functools.partial(_start_dynamics_residual, ch)),
         solver.WindowTerm("proximal", 1, tuple(range(S)), functools.partial(_proximal_residual, ch)),
     ]
     if T >= 2:

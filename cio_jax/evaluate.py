@@ -148,3 +148,47 @@ def step_time_ms(ch, pconfig, econfig, weights, pol, q0, goal, heading, n_memory
         jax.block_until_ready(st)
         times.append(time.perf_counter() - t0)
     return float(np.median(times) * 1e3)
+
+
+class TrainingTaskCheck(NamedTuple):
+    """The training segments' own starts and goals, executed two ways for T steps:
+    `policy` (the policy alone, as in the test rollouts) and `replay` (the optimised
+    trajectory's own actions fed to the same T = 1 execution). Distances in m (horizontal
+    for walkers); drift = root distance from the optimised trajectory X̄ at every step."""
+
+    trajectory_final_distance: np.ndarray  # [N] X̄ at its last step
+    policy_final_distance: np.ndarray  # [N]
+    replay_final_distance: np.ndarray  # [N]
+    policy_drift: np.ndarray  # [N, T + 1]
+    replay_drift: np.ndarray  # [N, T + 1]
+
+
+def training_task_check(setup, econfig, state) -> TrainingTaskCheck:
+    """Separates the two ways a policy can miss its goal: a poor fit (policy drift) and an
+    execution that cannot reproduce the optimiser's soft-physics trajectories (replay
+    drift; zero would mean the T = 1 execution reproduces X̄ exactly)."""
+    from cio_jax import coupling, outer, segments as segments_lib
+
+    ch, cfg = setup.ch, setup.config
+    dtype = state.mu.dtype
+    tasks, ptask = segments_lib.initial_states(ch, setup.segments, state.x, cfg.n_memory, dtype)
+    params = outer.task_params(setup, state, jax.random.PRNGKey(0), cfg.alpha)
+    _, actions = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, outer._PARAM_AXES))(
+        state.x, params)
+    T = cfg.horizon
+
+    def one(x, goal, heading, v_prev, f_prev, acts):
+        start = execute.ExecState(q=x.q[0], v_prev=v_prev, f_prev=f_prev, r=x.r[0])
+        ro = execute.rollout(ch, cfg.policy, econfig, setup.weights, state.policy, start,
+                             jnp.tile(goal, (T, 1)), jnp.full((T,), heading))
+        rep = execute.replay(ch, econfig, setup.weights, start, acts, goal, heading)
+        return ro.q, rep.q
+
+    q_pol, q_rep = jax.jit(jax.vmap(one))(state.x, tasks.goal, tasks.heading, ptask.v_prev, ptask.f_prev, actions)
+    root = jax.jit(jax.vmap(jax.vmap(lambda q: physics.forward_kinematics(ch, q).xpos[ch.root_body])))
+    axes = 2 if ch.spec.goal_space == "horizontal" else 3
+    r_x, r_pol, r_rep = (np.asarray(root(q))[..., :axes] for q in (state.x.q, q_pol, q_rep))
+    goal = np.asarray(tasks.goal)[:, None, :axes]
+    dist = lambda r: np.linalg.norm(r[:, -1] - goal[:, 0], axis=1)
+    return TrainingTaskCheck(dist(r_x), dist(r_pol), dist(r_rep), np.linalg.norm(r_pol - r_x, axis=2),
+                             np.linalg.norm(r_rep - r_x, axis=2))

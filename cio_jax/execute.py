@@ -4,11 +4,11 @@ State of the character at step t: pose q^t, the velocity v^{t−1} and forces f^
 led there, memory r^t (`ExecState`). One control step queries the noiseless policy at
 s^t for a_des = [v_des, ṙ_des, f_des] and solves for z = (v^t, f^t, r^{t+1}):
 
-    min_z  w ‖a(z) − a_des‖²  +  ‖dynamics residual of step t‖²  +  w_pen ‖min(d(q^{t+1}), 0)‖²
+    min_z  w ‖a(z) − a_des‖²  +  ‖physics residual of step t‖²  +  w_pen ‖min(d(q^{t+1}), 0)‖²
 
-where the dynamics residual is exactly the trajectory optimiser's (`costs.dynamics_residual`
-on the window (q^{t−1}, q^t, q^{t+1} = q^t ⊕ v^t Δt)): root force, torque, friction
-cone, complementarity, no slip. A few damped Gauss–Newton iterations on the dense
+where the physics residual is the trajectory optimiser's (`costs.dynamics_residual` on the
+window (q^{t−1}, q^t, q^{t+1} = q^t ⊕ v^t Δt)) with its effort and gait terms off
+(`physics_weights`): root force, passive dofs, friction cone, complementarity, no slip. A few damped Gauss–Newton iterations on the dense
 [n × n] system (n = nv + 3C + nr), starting from z = a_des. Like an implicit integrator,
 the step is stable at Δt = 50 ms; the root force left is reported.
 
@@ -76,15 +76,35 @@ def _window(ch: Character, state: ExecState, v, f, r_next) -> Trajectory:
                       r=jnp.stack([state.r, state.r, r_next]))
 
 
+EFFORT_TERMS = ("torque", "acceleration", "scuff", "flight", "clearance")
+
+
+def physics_weights(weights: CostWeights) -> CostWeights:
+    """The weights of the execution's "soft physics": the optimiser's dynamics residual
+    without its effort and gait-shaping terms (torque, acceleration, and ours: scuff,
+    flight, clearance). Those are costs of a whole trajectory; left in a T = 1 step they
+    pull every step away from the policy's action (less torque, less acceleration), and
+    the character lags its own optimised trajectories."""
+    return dataclasses.replace(weights, **{name: 0.0 for name in EFFORT_TERMS})
+
+
 def control_step(ch: Character, pconfig: policy_lib.PolicyConfig, econfig: ExecConfig,
                  weights: CostWeights, pol: policy_lib.Policy, state: ExecState, goal, heading):
     """(next ExecState, StepInfo) — one step of the policy in closed loop."""
-    n_memory = state.r.shape[0]
     s = observation.observe(ch, state.q, state.r, state.v_prev, state.f_prev, goal, heading)
     a_des = policy_lib.apply(pconfig, pol, s)
+    return track_step(ch, econfig, weights, state, a_des, goal, heading)
+
+
+def track_step(ch: Character, econfig: ExecConfig, weights: CostWeights, state: ExecState, a_des, goal,
+               heading):
+    """(next ExecState, StepInfo): the T = 1 solve for a desired action a_des [da] (goal
+    frame), whoever proposes it: the policy (`control_step`), or an optimised trajectory's
+    own actions (`replay`, the execution's fidelity check)."""
+    n_memory = state.r.shape[0]
     des = observation.decode_action(ch, a_des, heading, n_memory)
     dummy = TaskData(q_init=state.q, v_init=state.v_prev, goal=goal, heading=heading)
-    params = CostParams(dummy, weights, jnp.ones((), state.q.dtype))
+    params = CostParams(dummy, physics_weights(weights), jnp.ones((), state.q.dtype))
     sqrt_w = jnp.sqrt(econfig.track_weight)
 
     def residual(z):
@@ -121,6 +141,19 @@ def control_step(ch: Character, pconfig: policy_lib.PolicyConfig, econfig: ExecC
         residual=0.5 * jnp.sum(residual(z) ** 2),
         tracking=jnp.linalg.norm(observation.act(ch, v, state.r, r_next, f, heading) - a_des))
     return ExecState(q=q_next, v_prev=v, f_prev=f, r=r_next), info
+
+
+def replay(ch: Character, econfig: ExecConfig, weights: CostWeights, start: ExecState, actions, goal,
+           heading) -> "Rollout":
+    """Execute a fixed sequence of desired actions [K, da] from `start` (no policy): with
+    the actions of an optimised trajectory this measures how faithfully the T = 1
+    execution reproduces it (soft physics in the optimiser vs. physics-first execution)."""
+    def body(state, a_des):
+        nxt, info = track_step(ch, econfig, weights, state, a_des, goal, heading)
+        return nxt, (nxt.q, info)
+
+    _, (qs, info) = jax.lax.scan(body, start, actions)
+    return Rollout(q=jnp.concatenate([start.q[None], qs]), info=info)
 
 
 class Rollout(NamedTuple):

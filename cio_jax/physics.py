@@ -104,23 +104,33 @@ def step_features(ch: Character, q, qvel, qacc, f, v_next):
     return _features(ch, q, qvel, qacc, f, v_next)
 
 
-@step_features.defjvp
 def _step_features_jvp(ch, primals, tangents):
+    """Tangents of arguments that do not depend on the differentiated input arrive as
+    symbolic zeros and cost nothing: the T = 1 control step (q and q̇ fixed) pays for M(q)
+    only, the optimiser's windows for everything."""
+    from jax.custom_derivatives import SymbolicZero
+
     q, qvel, qacc, f, v_next = primals
     dq, dqvel, dqacc, df, dv_next = tangents
+    active = [not isinstance(t, SymbolicZero) for t in tangents]
     ph = step_physics(ch, q, qvel, qacc, f)  # primal once: values and J_c
     out = (ph.tau, ph.contact_pos, jnp.einsum("cvk,v->ck", ph.contact_jac, v_next))
-    jac_q = jax.jacfwd(lambda x: _features(ch, x, qvel, qacc, f, v_next))(q)
-    jac_v = jax.jacfwd(lambda x: _features(ch, q, x, qacc, f, v_next)[0])(qvel)
-    m = ch.mjx_model
-    d = mjx.make_data(m).replace(qpos=q)
-    d = mjx_smooth.com_pos(m, mjx_smooth.kinematics(m, d))
-    mass = mjx.full_m(m, mjx_smooth.crb(m, d))
-    contact_jac = ph.contact_jac
-    dtau = jac_q[0] @ dq + jac_v @ dqvel + mass @ dqacc
-    dpos = jac_q[1] @ dq
-    dvel = jac_q[2] @ dq
-    if ch.n_contacts:
-        dtau = dtau - jnp.einsum("cvk,ck->v", contact_jac, df)
-        dvel = dvel + jnp.einsum("cvk,v->ck", contact_jac, dv_next)
+    dtau, dpos, dvel = (jnp.zeros_like(o) for o in out)
+    if active[0]:
+        jac_q = jax.jacfwd(lambda x: _features(ch, x, qvel, qacc, f, v_next))(q)
+        dtau, dpos, dvel = dtau + jac_q[0] @ dq, dpos + jac_q[1] @ dq, dvel + jac_q[2] @ dq
+    if active[1]:
+        dtau = dtau + jax.jacfwd(lambda x: _features(ch, q, x, qacc, f, v_next)[0])(qvel) @ dqvel
+    if active[2]:
+        m = ch.mjx_model
+        d = mjx.make_data(m).replace(qpos=q)
+        d = mjx_smooth.com_pos(m, mjx_smooth.kinematics(m, d))
+        dtau = dtau + mjx.full_m(m, mjx_smooth.crb(m, d)) @ dqacc
+    if ch.n_contacts and active[3]:
+        dtau = dtau - jnp.einsum("cvk,ck->v", ph.contact_jac, df)
+    if ch.n_contacts and active[4]:
+        dvel = dvel + jnp.einsum("cvk,v->ck", ph.contact_jac, dv_next)
     return out, (dtau, dpos, dvel)
+
+
+step_features.defjvp(_step_features_jvp, symbolic_zeros=True)

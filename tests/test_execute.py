@@ -92,3 +92,20 @@ def test_step_trades_tracking_for_physics(biped, fall, step_fn):
     # hovering needs a root force of m g (ratio 1); the step falls instead
     assert float(info.root_force_ratio) < 0.2
     assert float(nxt.v_prev[2]) < -0.2
+
+
+def test_replay_of_the_physical_action_lands_on_mujoco(biped, fall):
+    """`execute.replay` (no policy: the desired actions are given) of MuJoCo's own next
+    velocity reproduces MuJoCo's forward step, as the constant-policy control step does
+    (same 1e-8 tolerance: a physically consistent command has zero residual)."""
+    q0, v0, q1, v1 = fall
+    heading = jnp.asarray(0.4)
+    r = jnp.asarray([0.1, -0.2])
+    action = observation.act(biped, jnp.asarray(v1), r, r, jnp.zeros((biped.n_contacts, 3)), heading)
+    state = execute.ExecState(q=jnp.asarray(q0), v_prev=jnp.asarray(v0),
+                              f_prev=jnp.zeros((biped.n_contacts, 3)), r=r)
+    ro = jax.jit(lambda st, a: execute.replay(biped, execute.ExecConfig(iterations=3), CostWeights(), st, a,
+                                              jnp.array([1.0, 0.0, 0.9]), heading))(state, action[None])
+    np.testing.assert_allclose(ro.q[1, :3], q1[:3], atol=1e-8)
+    np.testing.assert_allclose(ro.q[1, 7:], q1[7:], atol=1e-8)
+    assert ro.q.shape == (2, biped.nq) and float(ro.info.root_force_ratio[0]) < 1e-8

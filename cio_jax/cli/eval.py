@@ -3,7 +3,9 @@
 Writes into the Hydra run dir:
     eval.json     n_rollouts, success_rate, fall_rate, root_force_ratio (mean over rollouts),
                   joint_position_error {mean, std}, step_ms (median control step), per-rollout
-                  values, the test-error curve over training checkpoints, timing
+                  values, the test-error curve over training checkpoints, timing, and
+                  `training_tasks`: the training segments' own starts and goals executed
+                  with the policy and by replaying the optimised actions (fit vs. execution)
     errors.png    training error (from the run's metrics.jsonl) and test joint position error
                   over outer iterations
     rollouts.gif  a few rollouts; the green goal jumps at `switch_step`
@@ -116,6 +118,21 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
                       "checkpoint": str(path)})
         print(f"[cio-eval] test error at outer iteration {m['iteration']}: {np.nanmean(e):.4f} rad", flush=True)
 
+    check = evaluate.training_task_check(setup, ecfg, state)
+    drift_steps = [k for k in (5, 10, 20, 40) if k <= horizon]
+    training_tasks = {
+        "n": int(check.policy_final_distance.shape[0]),
+        "trajectory_final_distance_median": float(np.median(check.trajectory_final_distance)),
+        "policy_final_distance_median": float(np.median(check.policy_final_distance)),
+        "replay_final_distance_median": float(np.median(check.replay_final_distance)),
+        "policy_success_rate": float(np.mean(check.policy_final_distance <= cfg.success_radius)),
+        "policy_drift_median": {str(k): float(np.median(check.policy_drift[:, k])) for k in drift_steps},
+        "replay_drift_median": {str(k): float(np.median(check.replay_drift[:, k])) for k in drift_steps},
+    }
+    print(f"[cio-eval] training tasks: final distance median {training_tasks['policy_final_distance_median']:.3f} m "
+          f"with the policy, {training_tasks['replay_final_distance_median']:.3f} m replaying the optimised "
+          f"actions, {training_tasks['trajectory_final_distance_median']:.3f} m for the trajectories", flush=True)
+
     walker = ch.spec.goal_space == "horizontal"
     train_rows = []
     metrics_path = ckpt.parent / "metrics.jsonl"
@@ -138,6 +155,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
                       "root_force_ratio": float(r), "min_height_ratio": float(h) if walker else None}
                      for d, s, f, r, h in zip(*rm)],
         "test_error_curve": curve,
+        "training_tasks": training_tasks,
         "timing": {"rollouts_s": rollout_s, "reference_s": reference_s},
         "train_time_s": meta.get("train_s"),
     }

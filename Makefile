@@ -27,7 +27,8 @@ install: sysdeps $(STAMP)
 # evaluate it on 4 held-out rollouts with a goal jump and write their video -> runs/demo/.
 demo: install
 	$(VENV)/bin/cio-train experiment=biped n_trials=2 n_branches=1 outer_iterations=60 outer.warmup=40 \
-	  policy.hidden=64 policy.layers=2 checkpoint_every=20 hydra.run.dir=runs/demo/train
+	  policy.hidden=64 policy.layers=2 checkpoint_every=20 continuation.ramp_iterations=60 \
+	  hydra.run.dir=runs/demo/train
 	$(VENV)/bin/cio-eval checkpoint=runs/demo/train/checkpoint.pkl n_rollouts=4 n_reference=2 \
 	  reference_iterations=100 curve_checkpoints=3 hydra.run.dir=runs/demo/eval
 

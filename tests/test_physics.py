@@ -168,7 +168,7 @@ def test_free_root_translation_force_is_weight_minus_contact_forces(batch):
     np.testing.assert_allclose(lin, expected, rtol=0, atol=1e-9 * ch.total_mass * 9.81)
 
 
-@pytest.mark.parametrize("arg", [0, 1, (2, 3, 4)])  # every branch of the rule
+@pytest.mark.parametrize("arg", [0, (1, 2, 3, 4)])  # every branch of the rule, q alone and q fixed
 def test_step_features_jvp_with_fixed_arguments(batch, arg):
     """The custom JVP of `step_features` when only some arguments carry tangents (the
     others are symbolic zeros, as in the T = 1 control step where q and q̇ are fixed)

@@ -45,10 +45,11 @@ def _plot(train_rows, curve, path: pathlib.Path) -> None:
     ax1.set_ylabel("training error", color="tab:blue")
     ax2 = ax1.twinx()
     if curve:
-        ax2.plot([c["iteration"] for c in curve], [c["joint_position_error"] for c in curve], "o-",
-                 color="tab:red", label="test joint position error")
+        # log scale: an early checkpoint's diverging rollouts can be orders of magnitude off
+        ax2.semilogy([c["iteration"] for c in curve], [c["joint_position_error"] for c in curve], "o-",
+                     color="tab:red", label="test joint position error")
     ax2.set_ylabel("test joint position error (rad)", color="tab:red")
-    fig.legend(loc="upper right", fontsize=8)
+    fig.legend(loc="upper center", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -40,18 +40,19 @@ def test_start_dynamics_vanish_on_mujoco_free_fall(biped):
     zeros_f = jnp.zeros((2, biped.n_contacts, 3))
     window = Trajectory(q=jnp.asarray(np.stack([q1, q2])), f=zeros_f, r=jnp.zeros((2, 1)))
 
+    @jax.jit
     def residual(v_prev):
         p = coupling.CouplingParams(
             cost=CostParams(task, weights, jnp.asarray(1.0)),
             ptask=coupling.PolicyTask(v_prev=v_prev, f_prev=zeros_f[0], r_init=jnp.zeros(1)),
             policy=None, noise=None, gains=None, reference=None, alpha=None, eta=None)
-        return np.asarray(coupling._start_dynamics_residual(biped, window, 0, p))
+        return coupling._start_dynamics_residual(biped, window, 0, p)
 
-    exact = residual(jnp.asarray(v1))
+    exact = np.asarray(residual(jnp.asarray(v1)))
     n_root = len(biped.root_dofs)
     assert np.abs(exact[:n_root]).max() < 1e-10, exact[:n_root]
     assert np.abs(exact).max() < 1e-6, np.abs(exact).max()
-    wrong = residual(jnp.zeros(biped.nv))  # "started at rest": the fall's velocity needs a push
+    wrong = np.asarray(residual(jnp.zeros(biped.nv)))  # "started at rest": the fall's velocity needs a push
     assert np.abs(wrong).max() > 1e-2
 
 

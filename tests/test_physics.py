@@ -169,18 +169,19 @@ def test_free_root_translation_force_is_weight_minus_contact_forces(batch):
 
 
 @pytest.mark.parametrize("arg", [0, (1, 2, 3, 4)])  # every branch of the rule, q alone and q fixed
-def test_step_features_jvp_with_fixed_arguments(batch, arg):
+def test_step_features_jvp_with_fixed_arguments(biped, arg):
     """The custom JVP of `step_features` when only some arguments carry tangents (the
     others are symbolic zeros, as in the T = 1 control step where q and q̇ are fixed)
-    equals plain autodiff of the same function. Tolerance 1e-9 relative: both are exact
-    derivatives in float64 (the custom rule reorders sums, ~1e-14)."""
-    ch = batch["ch"]
-    args = [jax.numpy.asarray(x) for x in (batch["q"][0], batch["v"][0], batch["a"][0], batch["f"][0], batch["v"][1])]
+    equals plain autodiff of the same function, on a random biped state (contacts: every
+    branch). Tolerance 1e-9 relative: both are exact derivatives in float64 (the custom
+    rule reorders sums, ~1e-14)."""
+    rng = np.random.default_rng(3)
+    ch = biped
+    args = [jax.numpy.asarray(x) for x in (random_pose(ch.mj_model, rng), rng.normal(size=ch.nv),
+                                             5 * rng.normal(size=ch.nv), rng.normal(size=(ch.n_contacts, 3)),
+                                             rng.normal(size=ch.nv))]
     argnums = arg if isinstance(arg, tuple) else (arg,)
-    if ch.n_contacts == 0 and 3 in argnums:
-        argnums = tuple(a for a in argnums if a != 3) or (2,)
-    ours = jax.jacfwd(lambda *a: physics.step_features(ch, *a), argnums=argnums)(*args)
-    plain = jax.jacfwd(lambda *a: physics._features(ch, *a), argnums=argnums)(*args)
+    ours = jax.jit(jax.jacfwd(lambda *a: physics.step_features(ch, *a), argnums=argnums))(*args)
+    plain = jax.jit(jax.jacfwd(lambda *a: physics._features(ch, *a), argnums=argnums))(*args)
     for o, p in zip(jax.tree.leaves(ours), jax.tree.leaves(plain)):
-        if np.size(p):
-            _close(o, p, scale=max(np.abs(np.asarray(p)).max(), 1.0))
+        _close(o, p, scale=max(np.abs(np.asarray(p)).max(), 1.0))

@@ -56,6 +56,11 @@ class CharacterSpec:
       medium_density: kg/m³ of the surrounding fluid (1000 water, 1.2 air, 0 none).
       friction: Coulomb friction coefficient of the ground.
       goal_space: "horizontal" (walkers: goals in the ground plane) or "3d" (swimmers).
+      policy_frame: axes of the policy's sensory state and action (`observation.py`):
+        "goal" (walkers: R_z of the goal heading; 3D goals: the world's axes) or "body"
+        (3D goals only: the root body's own axes, for characters whose physics has no
+        preferred direction, e.g. a neutrally buoyant swimmer: then one trajectory teaches
+        the policy every rotated copy of itself).
       keyframe: name of the reference (standing) keyframe; `None` uses `qpos0`.
     """
 
@@ -67,6 +72,7 @@ class CharacterSpec:
     medium_density: float = 0.0
     friction: float = 1.0
     goal_space: GoalSpace = "horizontal"
+    policy_frame: str = "goal"
     keyframe: str | None = None
 
 
@@ -143,6 +149,11 @@ def load_character(spec: CharacterSpec, timestep: float | None = None) -> Charac
         raise SpecError(f"friction: must be > 0, got {spec.friction}")
     if spec.goal_space not in ("horizontal", "3d"):
         raise SpecError(f"goal_space: must be 'horizontal' or '3d', got {spec.goal_space!r}")
+    if spec.policy_frame not in ("goal", "body"):
+        raise SpecError(f"policy_frame: must be 'goal' or 'body', got {spec.policy_frame!r}")
+    if spec.policy_frame == "body" and spec.goal_space != "3d":
+        raise SpecError("policy_frame: 'body' needs goal_space='3d' (walkers keep gravity's vertical: "
+                        "use 'goal')")
     if not spec.root_joints:
         raise SpecError("root_joints: name at least one joint (a free joint, or planar joints)")
 

@@ -8,7 +8,8 @@ the character (`execute.rollout`) for `steps` steps.
 
 Metrics per rollout: distance of the root to the final goal at the end (horizontal for
 walkers, 3D for swimmers), success (≤ `success_radius`), fall (walkers: root height below
-`fall_ratio` × standing height at any step), RMS root force / m g over the steps. The joint
+`fall_ratio` × standing height at any step), RMS root force / m g over the steps, and the
+distance to the first goal when it jumps (how far the first leg got). The joint
 position error compares the actuated joint angles of the rollout's first `horizon` steps
 with a trajectory optimised (plain CIO) from the same start to the same first goal: RMS
 over joints and steps (rad).
@@ -76,12 +77,19 @@ def make_test_cases(ch: Character, key, n_rollouts: int, steps: int, switch_step
     return TestCases(jnp.asarray(q), jnp.asarray(goals), jnp.asarray(headings), switch_step)
 
 
+def _root_positions(ch: Character, q) -> np.ndarray:
+    """Root body positions [R, K, 3] of poses q [R, K, nq]."""
+    fk = jax.jit(jax.vmap(jax.vmap(lambda qq: physics.forward_kinematics(ch, qq).xpos[ch.root_body])))
+    return np.asarray(fk(q))
+
+
 class RolloutMetrics(NamedTuple):
     final_goal_distance: np.ndarray  # [R] m
     success: np.ndarray  # [R] bool
     fell: np.ndarray  # [R] bool (False for characters without ground)
     root_force_ratio: np.ndarray  # [R] RMS over steps
     min_height_ratio: np.ndarray  # [R] lowest root height / standing (NaN without ground)
+    first_goal_distance: np.ndarray  # [R] m from the first goal when it jumps (at switch_step)
 
 
 def rollout_function(ch: Character, pconfig, econfig, n_memory: int):
@@ -96,7 +104,7 @@ def rollout_function(ch: Character, pconfig, econfig, n_memory: int):
 
 def rollout_metrics(ch: Character, ro: execute.Rollout, cases: TestCases, success_radius: float = 0.2,
                     fall_ratio: float = 0.7) -> RolloutMetrics:
-    root = np.asarray(jax.vmap(jax.vmap(lambda q: physics.forward_kinematics(ch, q).xpos[ch.root_body]))(ro.q))
+    root = _root_positions(ch, ro.q)
     goal = np.asarray(cases.goals[:, -1])
     axes = 2 if ch.spec.goal_space == "horizontal" else 3
     dist = np.linalg.norm(root[:, -1, :axes] - goal[:, :axes], axis=1)
@@ -107,7 +115,8 @@ def rollout_metrics(ch: Character, ro: execute.Rollout, cases: TestCases, succes
     else:
         low = np.full(dist.shape, np.nan)
         fell = np.zeros(dist.shape, bool)
-    return RolloutMetrics(dist, dist <= success_radius, fell, rf, low)
+    first = np.linalg.norm(root[:, cases.switch_step, :axes] - np.asarray(cases.goals[:, 0, :axes]), axis=1)
+    return RolloutMetrics(dist, dist <= success_radius, fell, rf, low, first)
 
 
 def reference_trajectories(ch: Character, cases: TestCases, horizon: int, n_memory: int, iterations: int,
@@ -167,13 +176,12 @@ def training_task_check(setup, econfig, state) -> TrainingTaskCheck:
     """Separates the two ways a policy can miss its goal: a poor fit (policy drift) and an
     execution that cannot reproduce the optimiser's soft-physics trajectories (replay
     drift; zero would mean the T = 1 execution reproduces X̄ exactly)."""
-    from cio_jax import coupling, outer, segments as segments_lib
+    from cio_jax import coupling, outer
 
     ch, cfg = setup.ch, setup.config
-    dtype = state.mu.dtype
-    tasks, ptask = segments_lib.initial_states(ch, setup.segments, state.x, cfg.n_memory, dtype)
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), cfg.alpha)
-    _, actions = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, outer._PARAM_AXES))(
+    tasks, ptask = params.cost.task, params.ptask
+    _, actions = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, outer.PARAM_AXES))(
         state.x, params)
     T = cfg.horizon
 
@@ -185,9 +193,8 @@ def training_task_check(setup, econfig, state) -> TrainingTaskCheck:
         return ro.q, rep.q
 
     q_pol, q_rep = jax.jit(jax.vmap(one))(state.x, tasks.goal, tasks.heading, ptask.v_prev, ptask.f_prev, actions)
-    root = jax.jit(jax.vmap(jax.vmap(lambda q: physics.forward_kinematics(ch, q).xpos[ch.root_body])))
     axes = 2 if ch.spec.goal_space == "horizontal" else 3
-    r_x, r_pol, r_rep = (np.asarray(root(q))[..., :axes] for q in (state.x.q, q_pol, q_rep))
+    r_x, r_pol, r_rep = (_root_positions(ch, q)[..., :axes] for q in (state.x.q, q_pol, q_rep))
     goal = np.asarray(tasks.goal)[:, None, :axes]
     dist = lambda r: np.linalg.norm(r[:, -1] - goal[:, 0], axis=1)
     return TrainingTaskCheck(dist(r_x), dist(r_pol), dist(r_rep), np.linalg.norm(r_pol - r_x, axis=2),

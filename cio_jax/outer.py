@@ -6,7 +6,9 @@
        (`segments.initial_states`), sensor noise ε [N, T, ds] ~ N(0, σ_ε²)
     2. `to_iterations` Levenberg–Marquardt iterations of every task's augmented problem
        (CIO + √α((a + a_s ε) − π_θ̄(s + ε)) + √η(X ⊖ X̄)), vmapped over the N tasks
-    3. feedback gains a_s at the new X̄ from the factor of its Hessian (`gains.py`)
+    3. feedback gains a_s at the new X̄ from the factor of its Hessian (`gains.py`), every
+       `gains_every` steps (between, the last ones are reused: they cost as much as an
+       LM iteration and change slowly)
     4. one regression pass over all (s + ε, a + a_s ε) with ε frozen (`regression.py`)
 
 Coupling starts after `warmup` outer steps (α = 0 before: plain CIO from the trivial
@@ -47,6 +49,7 @@ class OuterConfig:
     lam: float = 1e2  # λ of the feedback gains
     joint: bool = True  # False: ablation no_joint (trajectories never see the policy)
     use_gains: bool = True  # False: ablation no_gains (a_s = 0)
+    gains_every: int = 1  # recompute a_s every this many outer steps (reused in between)
     mu0: float = 1e-2
     continuation_start: float = 1.0  # physics scale at LM iteration 0 (cio-optimize's continuation)
     continuation_ramp: int = 0  # LM iterations (outer steps × to_iterations) to reach scale 1
@@ -54,7 +57,7 @@ class OuterConfig:
     regression: regression.RegressionConfig = regression.RegressionConfig()
 
     def validate(self) -> "OuterConfig":
-        for name in ("horizon", "to_iterations"):
+        for name in ("horizon", "to_iterations", "gains_every"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"{name}: must be an integer >= 1, got {v!r}")
@@ -147,7 +150,8 @@ def task_params(setup: Setup, state: TrainState, key, alpha):
     return params
 
 
-_PARAM_AXES = coupling.CouplingParams(cost=CostParams(0, None, None), ptask=0, policy=None, noise=0,
+# vmap axes of `task_params`'s result: per task except the shared policy and scalars
+PARAM_AXES = coupling.CouplingParams(cost=CostParams(0, None, None), ptask=0, policy=None, noise=0,
                                       gains=0, reference=0, alpha=None, eta=None)
 
 
@@ -174,7 +178,7 @@ def outer_step(setup: Setup, state: TrainState, key) -> tuple[TrainState, OuterM
         st, _ = jax.lax.scan(body, st, None, length=cfg.to_iterations)
         return st
 
-    st = jax.vmap(optimise, in_axes=(0, 0, _PARAM_AXES))(state.x, state.mu, params)
+    st = jax.vmap(optimise, in_axes=(0, 0, PARAM_AXES))(state.x, state.mu, params)
     x = st.x
 
     # 3. feedback gains at the new trajectories
@@ -182,13 +186,18 @@ def outer_step(setup: Setup, state: TrainState, key) -> tuple[TrainState, OuterM
         factor = solver.hessian_factor(prob, xi, p)
         return gains_lib.feedback_gains(prob, ch, xi, p, factor, cfg.lam)
 
-    if cfg.use_gains:
-        new_gains = jax.vmap(task_gains, in_axes=(0, _PARAM_AXES))(x, params)
+    if cfg.use_gains and cfg.gains_every > 1:
+        # a real branch (the predicate is one scalar): the skipped steps cost nothing
+        new_gains = jax.lax.cond(state.iteration % cfg.gains_every == 0,
+                                 lambda: jax.vmap(task_gains, in_axes=(0, PARAM_AXES))(x, params),
+                                 lambda: state.gains)
+    elif cfg.use_gains:
+        new_gains = jax.vmap(task_gains, in_axes=(0, PARAM_AXES))(x, params)
     else:
         new_gains = jnp.zeros_like(state.gains)
 
     # 4. one regression pass on the noisy samples
-    s, a = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, _PARAM_AXES))(x, params)
+    s, a = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, PARAM_AXES))(x, params)
     track = state.iteration < jnp.maximum(cfg.warmup, 1)
     fresh = policy_lib.normalizer(s, a, cfg.policy.std_floor, state.policy.norm.a_mean.dtype)
     norm = jax.tree.map(lambda f, o: jnp.where(track, f, o), fresh, state.policy.norm)
@@ -198,7 +207,7 @@ def outer_step(setup: Setup, state: TrainState, key) -> tuple[TrainState, OuterM
                                      cfg.alpha, cfg.eta)
     clean = regression.Samples(s.reshape(-1, s.shape[-1]), a.reshape(-1, a.shape[-1]))
 
-    terms = jax.vmap(lambda xi, p: solver.term_costs(prob, xi, p), in_axes=(0, _PARAM_AXES))(x, params)
+    terms = jax.vmap(lambda xi, p: solver.term_costs(prob, xi, p), in_axes=(0, PARAM_AXES))(x, params)
     coupling_cost = sum(terms[k] for k in ("policy", "policy_start") if k in terms)
     extra = coupling_cost + terms["proximal"] + terms.get("initial_memory", 0.0)
     new_state = TrainState(iteration=state.iteration + 1, policy=reg.policy, opt_state=reg.opt_state,

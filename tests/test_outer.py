@@ -84,3 +84,24 @@ def test_branches_start_on_parent(setup, uninterrupted, hopper):
         np.testing.assert_allclose(np.linalg.norm(tasks.goal[i][:2] - start), 0.3, rtol=1e-6)
     roots = np.flatnonzero(np.asarray(segs.parent) < 0)
     np.testing.assert_allclose(tasks.q_init[roots], np.broadcast_to(hopper.reference_qpos, (roots.size, hopper.nq)))
+
+
+def test_gains_every_reuses_between_recomputes(setup):
+    """gains_every = 2: the gains of step 0 are computed, step 1 keeps them exactly,
+    step 2 recomputes them (different trajectories, different gains)."""
+    import dataclasses
+
+    base = setup["setup"]
+    cfg = dataclasses.replace(base.config, gains_every=2)
+    s = outer.make_setup(base.ch, cfg, base.segments)
+    step = outer.compiled_outer_step(s)
+    st = setup["state0"]
+    seen = []
+    for k in range(3):
+        st, _ = step(st, outer.iteration_key(SEED, k))
+        seen.append(np.asarray(st.gains))
+    assert np.any(seen[0] != 0.0)
+    np.testing.assert_array_equal(seen[1], seen[0])
+    assert np.max(np.abs(seen[2] - seen[1])) > 0.0
+    with pytest.raises(ValueError, match="gains_every"):
+        dataclasses.replace(base.config, gains_every=0).validate()

@@ -30,6 +30,7 @@ SWIMMER = CharacterSpec(
     fluid_geoms=("fin_fl", "fin_fr", "fin_bl", "fin_br"),
     medium_density=1000.0,
     goal_space="3d",
+    policy_frame="body",  # zero gravity (neutrally buoyant): no preferred direction
 )
 
 SPECS: dict[str, CharacterSpec] = {"biped": BIPED, "swimmer": SWIMMER}

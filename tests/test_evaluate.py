@@ -1,0 +1,56 @@
+"""Test cases and rollout metrics of cio-eval (evaluate.py) on the swimmer, whose root
+body sits at qpos[0:3] (free joint at the torso's origin), so positions are known exactly.
+
+Oracles: the geometry of the drawn test cases (first goal `distance` from the start,
+second goal `distance` from the first, the jump at `switch_step`; exact up to rounding,
+1e-9 for the forward kinematics); metrics of a hand-made rollout with known distances
+(1e-12) and known RMS root force.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cio_jax import evaluate, execute
+
+
+def test_test_cases_geometry(swimmer):
+    cases = evaluate.make_test_cases(swimmer, jax.random.PRNGKey(0), 6, 10, 4, distance=1.0)
+    start = np.asarray(cases.q_init)[:, 0:3]
+    goals = np.asarray(cases.goals)
+    assert goals.shape == (6, 10, 3) and cases.switch_step == 4
+    np.testing.assert_allclose(np.linalg.norm(goals[:, 0] - start, axis=1), 1.0, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(goals[:, -1] - goals[:, 0], axis=1), 1.0, atol=1e-9)
+    assert np.all(goals[:, :4] == goals[:, :1]) and np.all(goals[:, 4:] == goals[:, -1:])
+    # start poses differ from the reference (held out) but only in the joints
+    ref = np.asarray(swimmer.reference_qpos)
+    assert np.all(np.abs(np.asarray(cases.q_init)[:, 7:] - ref[7:]).max(axis=1) > 0)
+    np.testing.assert_array_equal(np.asarray(cases.q_init)[:, :7], np.tile(ref[:7], (6, 1)))
+
+
+@pytest.mark.parametrize("kwargs, field", [(dict(n_rollouts=0), "n_rollouts"), (dict(switch_step=10), "switch_step")])
+def test_test_cases_reject_bad_sizes(swimmer, kwargs, field):
+    args = dict(n_rollouts=2, steps=10, switch_step=4) | kwargs
+    with pytest.raises(ValueError, match=field):
+        evaluate.make_test_cases(swimmer, jax.random.PRNGKey(0), **args)
+
+
+def test_rollout_metrics_of_a_known_path(swimmer):
+    cases = evaluate.make_test_cases(swimmer, jax.random.PRNGKey(1), 2, 6, 3, distance=1.0)
+    g1, g2 = np.asarray(cases.goals[:, 0]), np.asarray(cases.goals[:, -1])
+    q = np.tile(np.asarray(cases.q_init)[:, None], (1, 7, 1))
+    # rollout 0 reaches the first goal at the jump and ends 0.1 m short of the second;
+    # rollout 1 never moves
+    q[0, 3:, 0:3] = g1[0]
+    q[0, 6, 0:3] = g2[0] + np.array([0.1, 0.0, 0.0])
+    forces = jnp.asarray([[0.0, 0.0, 0.0, 0.0, 0.0, 2.0], [1.0] * 6])
+    info = execute.StepInfo(root_force_ratio=forces, root_height=jnp.zeros((2, 6)),
+                            residual=jnp.zeros((2, 6)), tracking=jnp.zeros((2, 6)))
+    rm = evaluate.rollout_metrics(swimmer, execute.Rollout(q=jnp.asarray(q), info=info), cases, 0.2)
+    start = np.asarray(cases.q_init)[1, 0:3]
+    np.testing.assert_allclose(rm.final_goal_distance, [0.1, np.linalg.norm(start - g2[1])], atol=1e-12)
+    np.testing.assert_array_equal(rm.success, [True, False])
+    np.testing.assert_allclose(rm.first_goal_distance, [0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(rm.root_force_ratio, [np.sqrt(4.0 / 6.0), 1.0], atol=1e-12)
+    assert not rm.fell.any() and np.isnan(rm.min_height_ratio).all()  # swimmers cannot fall

@@ -2,14 +2,21 @@
 
     outer_step(state, key) -> (state, metrics)
 
-    1. initial states and goals of every segment from the current trajectories
+    1. initial states and goals of every segment from the current trajectories X̄
        (`segments.initial_states`), sensor noise ε [N, T, ds] ~ N(0, σ_ε²)
     2. `to_iterations` Levenberg–Marquardt iterations of every task's augmented problem
        (CIO + √α((a + a_s ε) − π_θ̄(s + ε)) + √η(X ⊖ X̄)), vmapped over the N tasks
-    3. feedback gains a_s at the new X̄ from the factor of its Hessian (`gains.py`), every
+    3. feedback gains a_s at X̄ from the factor of its Hessian (`gains.py`), every
        `gains_every` steps (between, the last ones are reused: they cost as much as an
        LM iteration and change slowly)
-    4. one regression pass over all (s + ε, a + a_s ε) with ε frozen (`regression.py`)
+    4. one regression pass over all (s + ε, a + a_s ε) of X̄ with ε frozen (`regression.py`)
+
+Steps 2 and 4 both start from (X̄, θ̄): the trajectories move against the current network
+while the network is fitted to the current trajectories (a simultaneous, Jacobi-style
+alternation, as in the paper's distributed set-up where the network trains on its own
+machine while the trajectory optimisers run). That lets one linearisation at X̄ serve both
+the gains and the first LM iteration: an outer step linearises `to_iterations` times, not
+`to_iterations + 1`.
 
 Coupling starts after `warmup` outer steps (α = 0 before: plain CIO from the trivial
 initialisation, the paper's "optimal trajectories" to start from, with cio-optimize's
@@ -167,37 +174,27 @@ def outer_step(setup: Setup, state: TrainState, key) -> tuple[TrainState, OuterM
     k_noise, k_reg = jax.random.split(key)
     alpha = coupling_weight(setup, state.iteration)
     params = task_params(setup, state, k_noise, alpha)
+    x_bar = state.x
 
-    # 2. trajectory optimisation, all tasks at once
-    def optimise(x, mu, p):
-        st = solver.init(prob, x, p, 1.0)._replace(mu=mu)
+    # one linearisation at X̄ serves both the gains and the first LM iteration
+    lin = jax.vmap(lambda xi, p: solver.linearize(prob, xi, p), in_axes=(0, PARAM_AXES))(x_bar, params)
 
-        def body(s, _):
-            return solver.iterate(prob, s, p), None
-
-        st, _ = jax.lax.scan(body, st, None, length=cfg.to_iterations)
-        return st
-
-    st = jax.vmap(optimise, in_axes=(0, 0, PARAM_AXES))(state.x, state.mu, params)
-    x = st.x
-
-    # 3. feedback gains at the new trajectories
-    def task_gains(xi, p):
-        factor = solver.hessian_factor(prob, xi, p)
+    # 3. feedback gains at X̄ from the factor of its Hessian
+    def task_gains(xi, p, li):
+        factor = solver.hessian_factor(prob, xi, p, lin=li)
         return gains_lib.feedback_gains(prob, ch, xi, p, factor, cfg.lam)
 
+    all_gains = lambda: jax.vmap(task_gains, in_axes=(0, PARAM_AXES, 0))(x_bar, params, lin)
     if cfg.use_gains and cfg.gains_every > 1:
         # a real branch (the predicate is one scalar): the skipped steps cost nothing
-        new_gains = jax.lax.cond(state.iteration % cfg.gains_every == 0,
-                                 lambda: jax.vmap(task_gains, in_axes=(0, PARAM_AXES))(x, params),
-                                 lambda: state.gains)
+        new_gains = jax.lax.cond(state.iteration % cfg.gains_every == 0, all_gains, lambda: state.gains)
     elif cfg.use_gains:
-        new_gains = jax.vmap(task_gains, in_axes=(0, PARAM_AXES))(x, params)
+        new_gains = all_gains()
     else:
         new_gains = jnp.zeros_like(state.gains)
 
-    # 4. one regression pass on the noisy samples
-    s, a = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, PARAM_AXES))(x, params)
+    # 4. one regression pass on the noisy samples of X̄
+    s, a = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, PARAM_AXES))(x_bar, params)
     track = state.iteration < jnp.maximum(cfg.warmup, 1)
     fresh = policy_lib.normalizer(s, a, cfg.policy.std_floor, state.policy.norm.a_mean.dtype)
     norm = jax.tree.map(lambda f, o: jnp.where(track, f, o), fresh, state.policy.norm)
@@ -206,6 +203,21 @@ def outer_step(setup: Setup, state: TrainState, key) -> tuple[TrainState, OuterM
     reg = regression.regression_pass(cfg.policy, cfg.regression, pol, state.opt_state, samples, k_reg,
                                      cfg.alpha, cfg.eta)
     clean = regression.Samples(s.reshape(-1, s.shape[-1]), a.reshape(-1, a.shape[-1]))
+
+    # 2. trajectory optimisation against θ̄, all tasks at once
+    def optimise(x, mu, p, li):
+        st = solver.SolverState(x=x, cost=li.cost, mu=mu, gradient_norm=jnp.inf * li.cost,
+                                accepted=jnp.asarray(True))
+        st = solver.iterate(prob, st, p, lin=li)
+
+        def body(s, _):
+            return solver.iterate(prob, s, p), None
+
+        st, _ = jax.lax.scan(body, st, None, length=cfg.to_iterations - 1)
+        return st
+
+    st = jax.vmap(optimise, in_axes=(0, 0, PARAM_AXES, 0))(x_bar, state.mu, params, lin)
+    x = st.x
 
     terms = jax.vmap(lambda xi, p: solver.term_costs(prob, xi, p), in_axes=(0, PARAM_AXES))(x, params)
     coupling_cost = sum(terms[k] for k in ("policy", "policy_start") if k in terms)

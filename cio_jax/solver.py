@@ -181,13 +181,15 @@ def _damped(hessian: banded.BandedMatrix, mu) -> banded.BandedMatrix:
 
 
 def iterate(problem: BandedLeastSquares, state: SolverState, params, trials: int = 3,
-            mu_min: float = 1e-8, mu_max: float = 1e8) -> SolverState:
+            mu_min: float = 1e-8, mu_max: float = 1e8, lin: Linearization | None = None) -> SolverState:
     """One Levenberg–Marquardt iteration (one task; vmap for a batch).
 
-    One linearisation, then `trials` damped solves with μ, 4μ, 16μ, …: the first that
-    lowers the cost is taken (solves and cost evaluations are cheap next to the
-    Jacobian), μ ← μ/3 after it; if none does, x stays and μ ← 4^trials μ."""
-    lin = linearize(problem, state.x, params)
+    One linearisation (or `lin`, already computed at `state.x` with these params), then
+    `trials` damped solves with μ, 4μ, 16μ, …: the first that lowers the cost is taken
+    (solves and cost evaluations are cheap next to the Jacobian), μ ← μ/3 after it; if
+    none does, x stays and μ ← 4^trials μ."""
+    if lin is None:
+        lin = linearize(problem, state.x, params)
 
     def trial(carry, k):
         x, c, mu_next, done = carry
@@ -209,9 +211,12 @@ def iterate(problem: BandedLeastSquares, state: SolverState, params, trials: int
                        gradient_norm=jnp.sqrt(jnp.sum(lin.gradient**2)), accepted=done)
 
 
-def hessian_factor(problem: BandedLeastSquares, x, params, mu: float = 1e-8) -> banded.BandedCholesky:
-    """Cholesky factor of JᵀJ + μ I at x (reused by the feedback gains)."""
-    lin = linearize(problem, x, params)
+def hessian_factor(problem: BandedLeastSquares, x, params, mu: float = 1e-8,
+                   lin: Linearization | None = None) -> banded.BandedCholesky:
+    """Cholesky factor of JᵀJ + μ I at x (reused by the feedback gains); `lin`: the
+    linearisation at x if already computed."""
+    if lin is None:
+        lin = linearize(problem, x, params)
     return banded.cholesky(banded.add_diagonal(lin.hessian, mu))
 
 

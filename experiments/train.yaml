@@ -27,7 +27,7 @@ outer:
   lam: 100.0              # λ (paper)
   joint: true
   use_gains: true
-  gains_every: 1          # recompute the feedback gains every this many outer steps
+  gains_every: 5          # recompute the feedback gains every this many outer steps (between: reused)
   n_memory: 4             # recurrent memory units r
   mu0: 0.01
 policy:

@@ -1,8 +1,10 @@
-"""Sensory state and action (observation.py) on the biped (free root, 8 contacts).
+"""Sensory state and action (observation.py) on the biped (free root, 8 contacts) and
+the swimmer (body frame).
 
 Oracles: invariance under a world yaw rotation + translation applied to the task and the
-trajectory together (the goal frame removes it; exact up to rounding, 1e-12); `decode_action`
-inverts `act` (1e-12); the sizes formula against the arrays.
+trajectory together (the goal frame removes it; exact up to rounding, 1e-12); for the
+swimmer's body frame, invariance under any 3D rotation + translation (1e-12);
+`decode_action` inverts `act` (1e-12); the sizes formula against the arrays.
 """
 
 import jax

@@ -1,8 +1,9 @@
 # @package _global_
-# Sized for this 2-core CPU: N = 16 segments, 400 outer steps of 2 LM iterations
-# (200 of plain CIO = 400 LM iterations, then 200 joint steps).
-n_trials: 4
-n_branches: 3
-outer_iterations: 400
+# Sized for the 30-minute budget on 2 CPU cores: N = 48 segments (16 trials from rest, so
+# 16 goal directions from the reference pose, each with 2 branches), 300 outer steps of
+# 2 LM iterations (150 of plain CIO = 300 LM iterations, then 150 joint).
+n_trials: 16
+n_branches: 2
+outer_iterations: 300
 outer:
-  warmup: 200
+  warmup: 150

@@ -9,6 +9,7 @@ defaults:
   - ablation: none
 
 seed: 0
+policy_frame: null        # axes of the policy's s and a: null = the character's own (biped: goal, swimmer: body)
 horizon: 40               # T steps of 50 ms per segment
 distance: 1.0             # m from a segment's start to its goal
 max_heading_offset_deg: 45.0

@@ -31,6 +31,8 @@ def test_defaults_compose():
     ("weights.scuff=-1", "weights.scuff: must be a number >= 0"),
     ("+weights.wings=1", "weights: unknown field(s) ['wings']"),
     ("execution.iterations=0", "execution.iterations"),
+    ("outer.gains_every=0", "gains_every: must be an integer >= 1"),
+    ("policy_frame=wing", "policy_frame: must be 'goal' or 'body'"),
 ])
 def test_bad_values_are_named(override, message):
     cfg = _cfg("experiment=swimmer", override)
@@ -55,3 +57,11 @@ def test_every_weight_is_overridable():
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
         opt = compose(config_name="optimize", overrides=["weights.torque=0.5"])
     assert opt.weights.torque == 0.5 and opt.weights.flight == 1e4
+
+
+def test_policy_frame_override():
+    setup, _ = build_setup(_cfg("experiment=swimmer", "policy_frame=goal"))
+    assert setup.ch.spec.policy_frame == "goal"
+    assert build_setup(_cfg("experiment=swimmer", "policy_frame=body"))[0].ch.spec.policy_frame == "body"
+    with pytest.raises(SystemExit, match="'body' needs goal_space='3d'"):
+        build_setup(_cfg("experiment=biped", "policy_frame=body"))

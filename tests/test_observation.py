@@ -37,14 +37,20 @@ def _transform(q, a, shift):
     return q
 
 
+def _random_poses(ch, rng, joint_noise, turn_noise, steps=3):
+    """`steps` poses near the reference (free root first): joints, position and rotation perturbed."""
+    q = np.tile(ch.reference_qpos, (steps, 1))
+    q[:, 7:] += joint_noise * rng.normal(size=(steps, ch.nq - 7))
+    q[:, 0:3] += 0.05 * rng.normal(size=(steps, 3))
+    quat = q[:, 3:7] + turn_noise * rng.normal(size=(steps, 4))
+    q[:, 3:7] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+    return q
+
+
 @pytest.fixture(scope="module")
 def window(biped):
     rng = np.random.default_rng(0)
-    q = np.tile(biped.reference_qpos, (3, 1))
-    q[:, 7:] += 0.1 * rng.normal(size=(3, biped.nq - 7))
-    q[:, 0:3] += 0.05 * rng.normal(size=(3, 3))
-    quat = q[:, 3:7] + 0.05 * rng.normal(size=(3, 4))
-    q[:, 3:7] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+    q = _random_poses(biped, rng, joint_noise=0.1, turn_noise=0.05)
     f = rng.normal(size=(3, biped.n_contacts, 3)) * 40.0
     r = rng.normal(size=(3, 2))
     return Trajectory(jnp.asarray(q), jnp.asarray(f), jnp.asarray(r))
@@ -98,17 +104,23 @@ def _quat_from_axis_angle(axis, angle):
     return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
 
 
+@pytest.fixture(scope="module")
+def swimmer_body():
+    import dataclasses
+
+    from cio_jax.character import load_character
+    from cio_jax.characters import SWIMMER
+
+    return load_character(dataclasses.replace(SWIMMER, policy_frame="body"))
+
+
 @pytest.mark.parametrize("first", [True, False])
-def test_swimmer_body_frame_invariance(swimmer, first):
+def test_swimmer_body_frame_invariance(swimmer_body, first):
     """policy_frame='body': any 3D rotation + translation of the whole state (and goal)
     leaves s and a unchanged, 1e-12 (zero-gravity swimmer: no preferred direction)."""
-    assert swimmer.spec.policy_frame == "body"
+    swimmer = swimmer_body
     rng = np.random.default_rng(3)
-    q = np.tile(swimmer.reference_qpos, (3, 1))
-    q[:, 7:] += 0.2 * rng.normal(size=(3, swimmer.nq - 7))
-    q[:, 0:3] += 0.05 * rng.normal(size=(3, 3))
-    quat = q[:, 3:7] + 0.3 * rng.normal(size=(3, 4))
-    q[:, 3:7] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+    q = _random_poses(swimmer, rng, joint_noise=0.2, turn_noise=0.3)
     window = Trajectory(jnp.asarray(q), jnp.zeros((3, 0, 3)), jnp.asarray(rng.normal(size=(3, 2))))
     goal, v_prev = rng.normal(size=3), rng.normal(size=swimmer.nv)
     task = _Task(jnp.asarray(goal), jnp.asarray(0.0), jnp.asarray(v_prev), jnp.zeros((0, 3)))
@@ -129,7 +141,8 @@ def test_swimmer_body_frame_invariance(swimmer, first):
     np.testing.assert_allclose(a2, a, atol=1e-12)
 
 
-def test_swimmer_decode_inverts_act(swimmer):
+def test_swimmer_decode_inverts_act(swimmer_body):
+    swimmer = swimmer_body
     rng = np.random.default_rng(4)
     q = np.array(swimmer.reference_qpos)
     quat = rng.normal(size=4)

@@ -30,7 +30,9 @@ SWIMMER = CharacterSpec(
     fluid_geoms=("fin_fl", "fin_fr", "fin_bl", "fin_br"),
     medium_density=1000.0,
     goal_space="3d",
-    policy_frame="body",  # zero gravity (neutrally buoyant): no preferred direction
+    # "body" (zero gravity: no preferred direction) is available; with it the joint method
+    # diverged at N = 48 (README), so the default stays the world's axes
+    policy_frame="goal",
 )
 
 SPECS: dict[str, CharacterSpec] = {"biped": BIPED, "swimmer": SWIMMER}

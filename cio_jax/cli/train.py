@@ -12,6 +12,7 @@ identical to an uninterrupted run (the noise of step k is drawn from fold_in(see
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 import time
@@ -34,7 +35,11 @@ def build_setup(cfg: DictConfig):
     require(isinstance(cfg.n_branches, int) and cfg.n_branches >= 0,
             f"n_branches must be an integer >= 0, got {cfg.n_branches!r}")
     try:
-        ch = load_character(spec_by_name(cfg.character))
+        spec = spec_by_name(cfg.character)
+        frame = OmegaConf.select(cfg, "policy_frame", default=None)
+        if frame is not None:
+            spec = dataclasses.replace(spec, policy_frame=str(frame))
+        ch = load_character(spec)
         weights = build_weights(OmegaConf.to_container(cfg.weights))
         pcfg = policy.PolicyConfig(**OmegaConf.to_container(cfg.policy))
         rcfg = regression.RegressionConfig(**OmegaConf.to_container(cfg.regression))
@@ -82,6 +87,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     ckpt_path = out_dir / "checkpoint.pkl"
     metrics_path = out_dir / "metrics.jsonl"
     resolved = OmegaConf.to_container(cfg, resolve=True)
+    resolved["policy_frame"] = setup.ch.spec.policy_frame  # the checkpoint's frame, whatever the default later
     train_s_before = 0.0
     if cfg.resume and ckpt_path.is_file():
         template = outer.init_state(setup, jax.random.PRNGKey(0))

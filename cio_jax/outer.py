@@ -6,17 +6,17 @@
        (`segments.initial_states`), sensor noise ε [N, T, ds] ~ N(0, σ_ε²)
     2. `to_iterations` Levenberg–Marquardt iterations of every task's augmented problem
        (CIO + √α((a + a_s ε) − π_θ̄(s + ε)) + √η(X ⊖ X̄)), vmapped over the N tasks
-    3. feedback gains a_s at X̄ from the factor of its Hessian (`gains.py`), every
-       `gains_every` steps (between, the last ones are reused: they cost as much as an
-       LM iteration and change slowly)
-    4. one regression pass over all (s + ε, a + a_s ε) of X̄ with ε frozen (`regression.py`)
+    3. feedback gains a_s from the factor of the Hessian (`gains.py`), every `gains_every`
+       steps (between, the last ones are reused: they cost as much as an LM iteration)
+    4. one regression pass over all (s + ε, a + a_s ε) with ε frozen (`regression.py`)
 
-Steps 2 and 4 both start from (X̄, θ̄): the trajectories move against the current network
-while the network is fitted to the current trajectories (a simultaneous, Jacobi-style
-alternation, as in the paper's distributed set-up where the network trains on its own
-machine while the trajectory optimisers run). That lets one linearisation at X̄ serve both
-the gains and the first LM iteration: an outer step linearises `to_iterations` times, not
-`to_iterations + 1`.
+`order="sequential"` (default): 2, then 3 and 4 at the new trajectories (the paper's
+alternation). `order="simultaneous"`: 3 and 4 at X̄ while 2 moves the trajectories
+against θ̄ — both update from (X̄, θ̄), as in the paper's distributed set-up where the
+network trains on its own machine while the trajectory optimisers run — so one
+linearisation at X̄ serves the gains and the first LM iteration (one Jacobian pass per
+outer step fewer). Measured: fine on the biped; on the swimmer its coupling cost grew
+instead of falling (README).
 
 Coupling starts after `warmup` outer steps (α = 0 before: plain CIO from the trivial
 initialisation, the paper's "optimal trajectories" to start from, with cio-optimize's
@@ -57,6 +57,7 @@ class OuterConfig:
     joint: bool = True  # False: ablation no_joint (trajectories never see the policy)
     use_gains: bool = True  # False: ablation no_gains (a_s = 0)
     gains_every: int = 1  # recompute a_s every this many outer steps (reused in between)
+    order: str = "sequential"  # "sequential" (TO, then gains + regression) or "simultaneous"
     mu0: float = 1e-2
     continuation_start: float = 1.0  # physics scale at LM iteration 0 (cio-optimize's continuation)
     continuation_ramp: int = 0  # LM iterations (outer steps × to_iterations) to reach scale 1
@@ -79,6 +80,8 @@ class OuterConfig:
                 raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
         if not self.lam > 0:
             raise ValueError(f"lam: must be > 0, got {self.lam}")
+        if self.order not in ("sequential", "simultaneous"):
+            raise ValueError(f"order: must be 'sequential' or 'simultaneous', got {self.order!r}")
         self.policy.validate()
         self.regression.validate()
         return self
@@ -168,55 +171,84 @@ def coupling_weight(setup: Setup, iteration) -> jax.Array:
     return jnp.where(on, cfg.alpha, 0.0)
 
 
-def outer_step(setup: Setup, state: TrainState, key) -> tuple[TrainState, OuterMetrics]:
-    """One outer iteration (pure; jit with `compiled_outer_step`)."""
-    cfg, ch, prob = setup.config, setup.ch, setup.problem
-    k_noise, k_reg = jax.random.split(key)
-    alpha = coupling_weight(setup, state.iteration)
-    params = task_params(setup, state, k_noise, alpha)
-    x_bar = state.x
+def _optimise(setup: Setup, x, mu, params, lin):
+    """`to_iterations` LM iterations of every task (vmapped); the first one from `lin`
+    (the linearisation at x) when given."""
+    cfg, prob = setup.config, setup.problem
 
-    # one linearisation at X̄ serves both the gains and the first LM iteration
-    lin = jax.vmap(lambda xi, p: solver.linearize(prob, xi, p), in_axes=(0, PARAM_AXES))(x_bar, params)
-
-    # 3. feedback gains at X̄ from the factor of its Hessian
-    def task_gains(xi, p, li):
-        factor = solver.hessian_factor(prob, xi, p, lin=li)
-        return gains_lib.feedback_gains(prob, ch, xi, p, factor, cfg.lam)
-
-    all_gains = lambda: jax.vmap(task_gains, in_axes=(0, PARAM_AXES, 0))(x_bar, params, lin)
-    if cfg.use_gains and cfg.gains_every > 1:
-        # a real branch (the predicate is one scalar): the skipped steps cost nothing
-        new_gains = jax.lax.cond(state.iteration % cfg.gains_every == 0, all_gains, lambda: state.gains)
-    elif cfg.use_gains:
-        new_gains = all_gains()
-    else:
-        new_gains = jnp.zeros_like(state.gains)
-
-    # 4. one regression pass on the noisy samples of X̄
-    s, a = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, PARAM_AXES))(x_bar, params)
-    track = state.iteration < jnp.maximum(cfg.warmup, 1)
-    fresh = policy_lib.normalizer(s, a, cfg.policy.std_floor, state.policy.norm.a_mean.dtype)
-    norm = jax.tree.map(lambda f, o: jnp.where(track, f, o), fresh, state.policy.norm)
-    pol = policy_lib.Policy(net=state.policy.net, norm=norm)
-    samples = regression.noisy_samples(s, a, params.noise, new_gains)
-    reg = regression.regression_pass(cfg.policy, cfg.regression, pol, state.opt_state, samples, k_reg,
-                                     cfg.alpha, cfg.eta)
-    clean = regression.Samples(s.reshape(-1, s.shape[-1]), a.reshape(-1, a.shape[-1]))
-
-    # 2. trajectory optimisation against θ̄, all tasks at once
-    def optimise(x, mu, p, li):
-        st = solver.SolverState(x=x, cost=li.cost, mu=mu, gradient_norm=jnp.inf * li.cost,
-                                accepted=jnp.asarray(True))
-        st = solver.iterate(prob, st, p, lin=li)
+    def one(xi, mui, p, li):
+        if li is None:
+            st = solver.init(prob, xi, p, 1.0)._replace(mu=mui)
+            n = cfg.to_iterations
+        else:
+            st = solver.SolverState(x=xi, cost=li.cost, mu=mui, gradient_norm=jnp.inf * li.cost,
+                                    accepted=jnp.asarray(True))
+            st = solver.iterate(prob, st, p, lin=li)
+            n = cfg.to_iterations - 1
 
         def body(s, _):
             return solver.iterate(prob, s, p), None
 
-        st, _ = jax.lax.scan(body, st, None, length=cfg.to_iterations - 1)
+        st, _ = jax.lax.scan(body, st, None, length=n)
         return st
 
-    st = jax.vmap(optimise, in_axes=(0, 0, PARAM_AXES, 0))(x_bar, state.mu, params, lin)
+    if lin is None:
+        return jax.vmap(lambda xi, mui, p: one(xi, mui, p, None), in_axes=(0, 0, PARAM_AXES))(x, mu, params)
+    return jax.vmap(one, in_axes=(0, 0, PARAM_AXES, 0))(x, mu, params, lin)
+
+
+def _gains(setup: Setup, state: TrainState, x, params, lin):
+    """a_s [N, T, da, ds] at x (every `gains_every` steps; the previous ones otherwise)."""
+    cfg, ch, prob = setup.config, setup.ch, setup.problem
+    if not cfg.use_gains:
+        return jnp.zeros_like(state.gains)
+
+    def task_gains(xi, p, li):
+        factor = solver.hessian_factor(prob, xi, p, lin=li)
+        return gains_lib.feedback_gains(prob, ch, xi, p, factor, cfg.lam)
+
+    if lin is None:
+        compute = lambda: jax.vmap(lambda xi, p: task_gains(xi, p, None), in_axes=(0, PARAM_AXES))(x, params)
+    else:
+        compute = lambda: jax.vmap(task_gains, in_axes=(0, PARAM_AXES, 0))(x, params, lin)
+    if cfg.gains_every == 1:
+        return compute()
+    # a real branch (the predicate is one scalar): the skipped steps cost nothing
+    return jax.lax.cond(state.iteration % cfg.gains_every == 0, compute, lambda: state.gains)
+
+
+def _regress(setup: Setup, state: TrainState, x, params, gains, key):
+    """One regression pass on the noisy samples of x; (PassResult, clean samples)."""
+    cfg, ch = setup.config, setup.ch
+    s, a = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, PARAM_AXES))(x, params)
+    track = state.iteration < jnp.maximum(cfg.warmup, 1)
+    fresh = policy_lib.normalizer(s, a, cfg.policy.std_floor, state.policy.norm.a_mean.dtype)
+    norm = jax.tree.map(lambda f, o: jnp.where(track, f, o), fresh, state.policy.norm)
+    pol = policy_lib.Policy(net=state.policy.net, norm=norm)
+    samples = regression.noisy_samples(s, a, params.noise, gains)
+    reg = regression.regression_pass(cfg.policy, cfg.regression, pol, state.opt_state, samples, key,
+                                     cfg.alpha, cfg.eta)
+    return reg, regression.Samples(s.reshape(-1, s.shape[-1]), a.reshape(-1, a.shape[-1]))
+
+
+def outer_step(setup: Setup, state: TrainState, key) -> tuple[TrainState, OuterMetrics]:
+    """One outer iteration (pure; jit with `compiled_outer_step`)."""
+    cfg, prob = setup.config, setup.problem
+    k_noise, k_reg = jax.random.split(key)
+    alpha = coupling_weight(setup, state.iteration)
+    params = task_params(setup, state, k_noise, alpha)
+
+    if cfg.order == "simultaneous":
+        # gains and regression at X̄, TO against θ̄: one linearisation at X̄ serves the gains
+        # and the first LM iteration
+        lin = jax.vmap(lambda xi, p: solver.linearize(prob, xi, p), in_axes=(0, PARAM_AXES))(state.x, params)
+        new_gains = _gains(setup, state, state.x, params, lin)
+        reg, clean = _regress(setup, state, state.x, params, new_gains, k_reg)
+        st = _optimise(setup, state.x, state.mu, params, lin)
+    else:  # sequential: TO, then gains and regression at the new trajectories
+        st = _optimise(setup, state.x, state.mu, params, None)
+        new_gains = _gains(setup, state, st.x, params, None)
+        reg, clean = _regress(setup, state, st.x, params, new_gains, k_reg)
     x = st.x
 
     terms = jax.vmap(lambda xi, p: solver.term_costs(prob, xi, p), in_axes=(0, PARAM_AXES))(x, params)

@@ -28,7 +28,8 @@ outer:
   lam: 100.0              # λ (paper)
   joint: true
   use_gains: true
-  gains_every: 5          # recompute the feedback gains every this many outer steps (between: reused)
+  gains_every: 1          # recompute the feedback gains every this many outer steps (between: reused)
+  order: sequential       # sequential (TO, then gains + regression at the new X) | simultaneous (README)
   n_memory: 4             # recurrent memory units r
   mu0: 0.01
 policy:

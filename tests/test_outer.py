@@ -105,3 +105,32 @@ def test_gains_every_reuses_between_recomputes(setup):
     assert np.max(np.abs(seen[2] - seen[1])) > 0.0
     with pytest.raises(ValueError, match="gains_every"):
         dataclasses.replace(base.config, gains_every=0).validate()
+
+
+def test_simultaneous_order_compiles_once_and_resumes(setup, tmp_path):
+    """order='simultaneous' (one shared linearisation): one trace across steps and a
+    bit-identical resume, as the default order."""
+    import dataclasses
+
+    base = setup["setup"]
+    s = outer.make_setup(base.ch, dataclasses.replace(base.config, order="simultaneous", gains_every=2),
+                         base.segments)
+    traces = []
+
+    def counted(state, key):
+        traces.append(1)
+        return outer.outer_step(s, state, key)
+
+    step = jax.jit(counted)
+    rows = []
+    final = training.train(step, setup["state0"], SEED, 3, lambda st, row: rows.append(row))
+    half = training.train(step, setup["state0"], SEED, 1)
+    checkpoint.save(tmp_path / "ckpt.pkl", half, {"iteration": 1})
+    restored, _ = checkpoint.load_like(tmp_path / "ckpt.pkl", setup["state0"])
+    resumed = training.train(step, restored, SEED, 3)
+    for a, b in zip(jax.tree.leaves(final), jax.tree.leaves(resumed)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert len(traces) == 1
+    assert rows[1]["coupling_cost_mean"] > 0.0 and all(np.isfinite(v) for r in rows for v in r.values())
+    with pytest.raises(ValueError, match="order"):
+        dataclasses.replace(base.config, order="random").validate()

@@ -17,6 +17,7 @@ over joints and steps (rad).
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -77,10 +78,14 @@ def make_test_cases(ch: Character, key, n_rollouts: int, steps: int, switch_step
     return TestCases(jnp.asarray(q), jnp.asarray(goals), jnp.asarray(headings), switch_step)
 
 
+@functools.lru_cache(maxsize=8)
+def _root_position_fn(ch: Character):
+    return jax.jit(jax.vmap(jax.vmap(lambda qq: physics.forward_kinematics(ch, qq).xpos[ch.root_body])))
+
+
 def _root_positions(ch: Character, q) -> np.ndarray:
-    """Root body positions [R, K, 3] of poses q [R, K, nq]."""
-    fk = jax.jit(jax.vmap(jax.vmap(lambda qq: physics.forward_kinematics(ch, qq).xpos[ch.root_body])))
-    return np.asarray(fk(q))
+    """Root body positions [R, K, 3] of poses q [R, K, nq] (one jitted function per character)."""
+    return np.asarray(_root_position_fn(ch)(q))
 
 
 class RolloutMetrics(NamedTuple):

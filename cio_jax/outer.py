@@ -192,9 +192,7 @@ def _optimise(setup: Setup, x, mu, params, lin):
         st, _ = jax.lax.scan(body, st, None, length=n)
         return st
 
-    if lin is None:
-        return jax.vmap(lambda xi, mui, p: one(xi, mui, p, None), in_axes=(0, 0, PARAM_AXES))(x, mu, params)
-    return jax.vmap(one, in_axes=(0, 0, PARAM_AXES, 0))(x, mu, params, lin)
+    return jax.vmap(one, in_axes=(0, 0, PARAM_AXES, 0))(x, mu, params, lin)  # lin None: an empty pytree
 
 
 def _gains(setup: Setup, state: TrainState, x, params, lin):
@@ -207,10 +205,7 @@ def _gains(setup: Setup, state: TrainState, x, params, lin):
         factor = solver.hessian_factor(prob, xi, p, lin=li)
         return gains_lib.feedback_gains(prob, ch, xi, p, factor, cfg.lam)
 
-    if lin is None:
-        compute = lambda: jax.vmap(lambda xi, p: task_gains(xi, p, None), in_axes=(0, PARAM_AXES))(x, params)
-    else:
-        compute = lambda: jax.vmap(task_gains, in_axes=(0, PARAM_AXES, 0))(x, params, lin)
+    compute = lambda: jax.vmap(task_gains, in_axes=(0, PARAM_AXES, 0))(x, params, lin)
     if cfg.gains_every == 1:
         return compute()
     # a real branch (the predicate is one scalar): the skipped steps cost nothing

@@ -3,7 +3,8 @@
 Writes into the Hydra run dir:
     eval.json     n_rollouts, success_rate, fall_rate, root_force_ratio (mean over rollouts),
                   joint_position_error {mean, std}, step_ms (median control step),
-                  first_goal {distance_at_switch_median, reached_rate}, per-rollout values, the test-error curve over training checkpoints, timing, and
+                  first_goal {distance_at_switch_median, reached_rate}, per-rollout values,
+                  the test-error curve over training checkpoints, timing, and
                   `training_tasks`: the training segments' own starts and goals executed
                   with the policy and by replaying the optimised actions (fit vs. execution)
     errors.png    training error (from the run's metrics.jsonl) and test joint position error
@@ -96,8 +97,9 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
         print(f"[cio-eval] warning: rollouts {np.flatnonzero(bad).tolist()} became non-finite", flush=True)
     step_ms = evaluate.step_time_ms(ch, ocfg.policy, ecfg, setup.weights, state.policy, cases.q_init[0],
                                     cases.goals[0, 0], cases.headings[0, 0], ocfg.n_memory)
+    first_reached = float(np.mean(rm.first_goal_distance <= cfg.success_radius))
     print(f"[cio-eval] success {np.mean(rm.success):.2f}, first goal reached by the jump "
-          f"{np.mean(rm.first_goal_distance <= cfg.success_radius):.2f}, falls {np.mean(rm.fell):.2f} (walkers only), "
+          f"{first_reached:.2f}, falls {np.mean(rm.fell):.2f} (walkers only), "
           f"root force ratio {np.nanmean(rm.root_force_ratio):.4f}, control step {step_ms:.2f} ms", flush=True)
 
     n_ref = min(int(cfg.n_reference), cfg.n_rollouts)
@@ -154,7 +156,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
                                 "max": float(np.nanmax(rm.final_goal_distance))},
         "train_error": train_rows[-1]["train_error"] if train_rows else None,
         "first_goal": {"distance_at_switch_median": float(np.nanmedian(rm.first_goal_distance)),
-                       "reached_rate": float(np.mean(rm.first_goal_distance <= cfg.success_radius))},
+                       "reached_rate": first_reached},
         "rollouts": [{"final_goal_distance": float(d), "success": bool(s), "fell": bool(f),
                       "root_force_ratio": float(r), "min_height_ratio": float(h) if walker else None,
                       "first_goal_distance_at_switch": float(g)}

@@ -23,14 +23,19 @@ $(STAMP): requirements.lock pyproject.toml
 
 install: sysdeps $(STAMP)
 
-# Small default: train a small biped policy end to end (4 segments, 2x64 network), then
-# evaluate it on 4 held-out rollouts with a goal jump and write their video -> runs/demo/.
+# Small default: train a small swimmer policy end to end (4 trials x 2 segments, 2x64 network,
+# mirrored samples), then evaluate it on 8 held-out rollouts with a goal jump and write their
+# video -> runs/demo/. The swimmer, because its outer step compiles in half the biped's time
+# (README); `make demo DEMO_EXPERIMENT=biped` trains the biped the same way.
+DEMO_EXPERIMENT ?= swimmer
+DEMO_MIRROR_swimmer := [y,z]
+DEMO_MIRROR_biped := [y]
 demo: install
-	$(VENV)/bin/cio-train experiment=biped n_trials=2 n_branches=1 outer_iterations=60 outer.warmup=40 \
-	  policy.hidden=64 policy.layers=2 checkpoint_every=20 continuation.ramp_iterations=60 \
-	  hydra.run.dir=runs/demo/train
-	$(VENV)/bin/cio-eval checkpoint=runs/demo/train/checkpoint.pkl n_rollouts=4 n_reference=2 \
-	  reference_iterations=100 curve_checkpoints=3 hydra.run.dir=runs/demo/eval
+	$(VENV)/bin/cio-train experiment=$(DEMO_EXPERIMENT) n_trials=4 n_branches=1 outer_iterations=80 outer.warmup=50 \
+	  policy.hidden=64 policy.layers=2 'outer.mirror=$(DEMO_MIRROR_$(DEMO_EXPERIMENT))' regression.epochs=5 \
+	  checkpoint_every=20 hydra.run.dir=runs/demo/train
+	$(VENV)/bin/cio-eval checkpoint=runs/demo/train/checkpoint.pkl n_rollouts=8 n_reference=2 \
+	  reference_iterations=150 curve_checkpoints=3 hydra.run.dir=runs/demo/eval
 
 # Trajectory optimisation only: 4 biped tasks, video into runs/demo-optimize/.
 demo-optimize: install

@@ -7,6 +7,9 @@ training-task check (cio-eval's `training_tasks`) and held-out test rollouts (ci
 cases for `--seed`, 100 steps, the goal jumping at step 40).
 
     python benchmarks/refit_policy.py runs/train_swimmer_n32/checkpoint.pkl --epochs 200 --lr 1e-4 --draws 4
+
+`--mirror y z` also fits every sample's mirrored copies (symmetry.py): with `--fresh`, it
+measures what the augmentation alone does for held-out goals on a fixed set of trajectories.
 """
 
 from __future__ import annotations
@@ -29,13 +32,14 @@ def main() -> None:
     ap.add_argument("--sigma", type=float, default=0.01, help="σ_ε of those draws")
     ap.add_argument("--fresh", action="store_true", help="start from a new network instead of the trained one")
     ap.add_argument("--seed", type=int, default=1, help="test cases (cio-eval's seed)")
+    ap.add_argument("--mirror", nargs="*", default=[], help="mirror planes whose copies are fitted too")
     args = ap.parse_args()
     configure_jax(True, "~/.cache/cio_jax/jit")
     import jax
     import jax.numpy as jnp
     import optax
 
-    from cio_jax import checkpoint, coupling, evaluate, outer, policy as policy_lib, regression
+    from cio_jax import checkpoint, coupling, evaluate, outer, policy as policy_lib, regression, symmetry
     from cio_jax.cli.train import build_setup
 
     _, meta = checkpoint.load(args.checkpoint)
@@ -46,10 +50,12 @@ def main() -> None:
     s, a = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, outer.PARAM_AXES))(state.x, params)
     clean = regression.Samples(s.reshape(-1, s.shape[-1]), a.reshape(-1, a.shape[-1]))
     pol = state.policy
+    group = symmetry.mirror_group(ch, args.mirror, cfg.n_memory)
     if args.fresh:
-        norm = policy_lib.normalizer(s, a, cfg.policy.std_floor, pol.norm.a_mean.dtype)
+        norm = policy_lib.normalizer(*symmetry.augment(group, clean.inputs, clean.targets), cfg.policy.std_floor,
+                                     pol.norm.a_mean.dtype)
         pol = policy_lib.init(cfg.policy, jax.random.PRNGKey(5), s.shape[-1], a.shape[-1], norm)
-    print(f"{clean.inputs.shape[0]} samples; start error {float(regression.error(cfg.policy, pol, clean)):.4f}")
+    print(f"{clean.inputs.shape[0]} samples (x{1 + len(group)} with mirrored copies); start error {float(regression.error(cfg.policy, pol, clean)):.4f}")
 
     rcfg = regression.RegressionConfig(learning_rate=args.lr, batch_size=64, epochs=10)
     gains = state.gains if cfg.use_gains else jnp.zeros_like(state.gains)
@@ -59,8 +65,8 @@ def main() -> None:
         k_noise, k_pass = jax.random.split(key)
         eps = args.sigma * jax.random.normal(k_noise, (args.draws,) + s.shape, s.dtype)
         drawn = [regression.noisy_samples(s, a, e, gains) for e in eps]
-        samples = regression.Samples(jnp.concatenate([d.inputs for d in drawn]),
-                                     jnp.concatenate([d.targets for d in drawn]))
+        samples = regression.Samples(*symmetry.augment(group, jnp.concatenate([d.inputs for d in drawn]),
+                                                       jnp.concatenate([d.targets for d in drawn])))
         r = regression.regression_pass(cfg.policy, rcfg, pol, opt_state, samples, k_pass, 1.0, 0.0)
         return r.policy, r.opt_state
 

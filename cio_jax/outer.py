@@ -8,7 +8,8 @@
        (CIO + √α((a + a_s ε) − π_θ̄(s + ε)) + √η(X ⊖ X̄)), vmapped over the N tasks
     3. feedback gains a_s from the factor of the Hessian (`gains.py`), every `gains_every`
        steps (between, the last ones are reused: they cost as much as an LM iteration)
-    4. one regression pass over all (s + ε, a + a_s ε) with ε frozen (`regression.py`)
+    4. one regression pass over all (s + ε, a + a_s ε) with ε frozen (`regression.py`),
+       and over their mirrored copies when `mirror` names planes (`symmetry.py`)
 
 `order="sequential"` (default): 2, then 3 and 4 at the new trajectories (the paper's
 alternation). `order="simultaneous"`: 3 and 4 at X̄ while 2 moves the trajectories
@@ -37,7 +38,7 @@ import jax.numpy as jnp
 import optax
 
 from cio_jax import coupling, gains as gains_lib, observation, policy as policy_lib, problem as problem_lib
-from cio_jax import regression, segments as segments_lib, solver, trajectory
+from cio_jax import regression, segments as segments_lib, solver, symmetry, trajectory
 from cio_jax.character import Character
 from cio_jax.costs import CostParams, CostWeights
 from cio_jax.segments import Segments
@@ -58,11 +59,16 @@ class OuterConfig:
     use_gains: bool = True  # False: ablation no_gains (a_s = 0)
     gains_every: int = 1  # recompute a_s every this many outer steps (reused in between)
     order: str = "sequential"  # "sequential" (TO, then gains + regression) or "simultaneous"
+    mirror: tuple[str, ...] = ()  # planes of the character's mirror symmetry: the regression also
+    #                               learns every mirrored sample (symmetry.py); () = none
     mu0: float = 1e-2
     continuation_start: float = 1.0  # physics scale at LM iteration 0 (cio-optimize's continuation)
     continuation_ramp: int = 0  # LM iterations (outer steps × to_iterations) to reach scale 1
     policy: policy_lib.PolicyConfig = policy_lib.PolicyConfig()
     regression: regression.RegressionConfig = regression.RegressionConfig()
+
+    def __post_init__(self):
+        object.__setattr__(self, "mirror", tuple(self.mirror))  # a YAML list is fine
 
     def validate(self) -> "OuterConfig":
         for name in ("horizon", "to_iterations", "gains_every"):
@@ -116,6 +122,7 @@ class Setup:
     problem: solver.BandedLeastSquares  # augmented problem, terms on CouplingParams
     segments: Segments
     weights: CostWeights
+    mirrors: tuple[symmetry.Mirror, ...] = ()  # the non-identity elements of config.mirror's group
 
     @property
     def sizes(self) -> observation.Sizes:
@@ -127,7 +134,8 @@ def make_setup(ch: Character, config: OuterConfig, segments: Segments,
     config.validate()
     weights.validate()
     base = problem_lib.make_problem(ch, config.horizon, config.n_memory)
-    return Setup(ch, config, coupling.augmented_problem(base, ch, config.policy), segments, weights)
+    mirrors = symmetry.mirror_group(ch, config.mirror, config.n_memory)
+    return Setup(ch, config, coupling.augmented_problem(base, ch, config.policy), segments, weights, mirrors)
 
 
 def init_state(setup: Setup, key, dtype=jnp.float64) -> TrainState:
@@ -213,17 +221,21 @@ def _gains(setup: Setup, state: TrainState, x, params, lin):
 
 
 def _regress(setup: Setup, state: TrainState, x, params, gains, key):
-    """One regression pass on the noisy samples of x; (PassResult, clean samples)."""
+    """One regression pass on the noisy samples of x and their mirrored copies;
+    (PassResult, clean samples of x alone)."""
     cfg, ch = setup.config, setup.ch
     s, a = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, PARAM_AXES))(x, params)
+    s, a = s.reshape(-1, s.shape[-1]), a.reshape(-1, a.shape[-1])
     track = state.iteration < jnp.maximum(cfg.warmup, 1)
-    fresh = policy_lib.normalizer(s, a, cfg.policy.std_floor, state.policy.norm.a_mean.dtype)
+    fresh = policy_lib.normalizer(*symmetry.augment(setup.mirrors, s, a), cfg.policy.std_floor,
+                                  state.policy.norm.a_mean.dtype)
     norm = jax.tree.map(lambda f, o: jnp.where(track, f, o), fresh, state.policy.norm)
     pol = policy_lib.Policy(net=state.policy.net, norm=norm)
-    samples = regression.noisy_samples(s, a, params.noise, gains)
+    noisy = regression.noisy_samples(s, a, params.noise.reshape(s.shape), gains.reshape(-1, *gains.shape[-2:]))
+    samples = regression.Samples(*symmetry.augment(setup.mirrors, noisy.inputs, noisy.targets))
     reg = regression.regression_pass(cfg.policy, cfg.regression, pol, state.opt_state, samples, key,
                                      cfg.alpha, cfg.eta)
-    return reg, regression.Samples(s.reshape(-1, s.shape[-1]), a.reshape(-1, a.shape[-1]))
+    return reg, regression.Samples(s, a)
 
 
 def outer_step(setup: Setup, state: TrainState, key) -> tuple[TrainState, OuterMetrics]:

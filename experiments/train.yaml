@@ -30,6 +30,8 @@ outer:
   use_gains: true
   gains_every: 1          # recompute the feedback gains every this many outer steps (between: reused)
   order: sequential       # sequential (TO, then gains + regression at the new X) | simultaneous (README)
+  mirror: []              # mirror planes of the character ([y] biped, [y, z] swimmer): the regression
+                          #   also learns every sample's mirrored copies (symmetry.py)
   n_memory: 4             # recurrent memory units r
   mu0: 0.01
 policy:

@@ -33,6 +33,8 @@ def test_defaults_compose():
     ("execution.iterations=0", "execution.iterations"),
     ("outer.gains_every=0", "gains_every: must be an integer >= 1"),
     ("policy_frame=wing", "policy_frame: must be 'goal' or 'body'"),
+    ("outer.mirror=[w]", "mirror: unknown plane 'w'"),
+    ("outer.mirror=[x]", "geom 'nose' has no mirror partner"),
 ])
 def test_bad_values_are_named(override, message):
     cfg = _cfg("experiment=swimmer", override)
@@ -65,3 +67,11 @@ def test_policy_frame_override():
     assert build_setup(_cfg("experiment=swimmer", "policy_frame=body"))[0].ch.spec.policy_frame == "body"
     with pytest.raises(SystemExit, match="'body' needs goal_space='3d'"):
         build_setup(_cfg("experiment=biped", "policy_frame=body"))
+
+
+def test_mirror_override():
+    setup, _ = build_setup(_cfg("experiment=swimmer", "outer.mirror=[y,z]"))
+    assert setup.config.mirror == ("y", "z") and len(setup.mirrors) == 3
+    assert build_setup(_cfg("experiment=swimmer", "outer.mirror=[]"))[0].mirrors == ()
+    with pytest.raises(SystemExit, match="only plane 'y'"):
+        build_setup(_cfg("experiment=biped", "outer.mirror=[z]"))

@@ -143,6 +143,16 @@ def track_step(ch: Character, econfig: ExecConfig, weights: CostWeights, state: 
     return ExecState(q=q_next, v_prev=v, f_prev=f, r=r_next), info
 
 
+def visited_states(ch: Character, pconfig, econfig, weights, pol, start: ExecState, goals, headings) -> ExecState:
+    """The states [steps + 1] the policy visits from `start` (as `rollout`, whole states)."""
+    def body(state, g):
+        nxt, _ = control_step(ch, pconfig, econfig, weights, pol, state, g[0], g[1])
+        return nxt, nxt
+
+    _, states = jax.lax.scan(body, start, (goals, headings))
+    return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), start, states)
+
+
 def replay(ch: Character, econfig: ExecConfig, weights: CostWeights, start: ExecState, actions, goal,
            heading) -> "Rollout":
     """Execute a fixed sequence of desired actions [K, da] from `start` (no policy): with

@@ -19,6 +19,9 @@ linearisation at X̄ serves the gains and the first LM iteration (one Jacobian p
 outer step fewer). Measured: fine on the biped; on the swimmer its coupling cost grew
 instead of falling (README).
 
+`policy_branches`: once coupled, branched segments start where the policy goes from their
+parent's start instead of on the parent's trajectory (`policy_branches.py`, DAgger-style).
+
 Coupling starts after `warmup` outer steps (α = 0 before: plain CIO from the trivial
 initialisation, the paper's "optimal trajectories" to start from, with cio-optimize's
 physics continuation if `continuation_ramp` > 0); the normaliser of
@@ -37,7 +40,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from cio_jax import coupling, gains as gains_lib, observation, policy as policy_lib, problem as problem_lib
+from cio_jax import coupling, execute, gains as gains_lib, observation, policy as policy_lib, policy_branches
+from cio_jax import problem as problem_lib
 from cio_jax import regression, segments as segments_lib, solver, symmetry, trajectory
 from cio_jax.character import Character
 from cio_jax.costs import CostParams, CostWeights
@@ -59,6 +63,7 @@ class OuterConfig:
     use_gains: bool = True  # False: ablation no_gains (a_s = 0)
     gains_every: int = 1  # recompute a_s every this many outer steps (reused in between)
     order: str = "sequential"  # "sequential" (TO, then gains + regression) or "simultaneous"
+    policy_branches: bool = False  # children start where the policy goes (policy_branches.py)
     mirror: tuple[str, ...] = ()  # planes of the character's mirror symmetry: the regression also
     #                               learns every mirrored sample (symmetry.py); () = none
     mu0: float = 1e-2
@@ -123,6 +128,7 @@ class Setup:
     segments: Segments
     weights: CostWeights
     mirrors: tuple[symmetry.Mirror, ...] = ()  # the non-identity elements of config.mirror's group
+    execution: execute.ExecConfig = execute.ExecConfig()  # the policy's rollouts (policy_branches)
 
     @property
     def sizes(self) -> observation.Sizes:
@@ -130,12 +136,14 @@ class Setup:
 
 
 def make_setup(ch: Character, config: OuterConfig, segments: Segments,
-               weights: CostWeights = CostWeights()) -> Setup:
+               weights: CostWeights = CostWeights(), execution: execute.ExecConfig = execute.ExecConfig()) -> Setup:
     config.validate()
     weights.validate()
+    execution.validate()
     base = problem_lib.make_problem(ch, config.horizon, config.n_memory)
     mirrors = symmetry.mirror_group(ch, config.mirror, config.n_memory)
-    return Setup(ch, config, coupling.augmented_problem(base, ch, config.policy), segments, weights, mirrors)
+    return Setup(ch, config, coupling.augmented_problem(base, ch, config.policy), segments, weights, mirrors,
+                 execution)
 
 
 def init_state(setup: Setup, key, dtype=jnp.float64) -> TrainState:
@@ -158,6 +166,10 @@ def task_params(setup: Setup, state: TrainState, key, alpha):
     n = state.mu.shape[0]
     dtype = state.mu.dtype
     tasks, ptask = segments_lib.initial_states(ch, setup.segments, state.x, cfg.n_memory, dtype)
+    if cfg.policy_branches:
+        moved = lambda: policy_branches.policy_starts(ch, cfg.policy, setup.execution, setup.weights, state.policy,
+                                                      setup.segments, tasks, ptask, cfg.horizon)
+        tasks, ptask = jax.lax.cond(_coupled(setup, state.iteration), moved, lambda: (tasks, ptask))
     noise = cfg.sensor_noise * jax.random.normal(key, (n, cfg.horizon, ds), dtype)
     lm_iteration = state.iteration * cfg.to_iterations
     scale = jnp.asarray(problem_lib.continuation(lm_iteration, cfg.continuation_start, cfg.continuation_ramp), dtype)
@@ -173,10 +185,12 @@ PARAM_AXES = coupling.CouplingParams(cost=CostParams(0, None, None), ptask=0, po
                                       gains=0, reference=0, alpha=None, eta=None)
 
 
+def _coupled(setup: Setup, iteration) -> jax.Array:
+    return (iteration >= setup.config.warmup) & setup.config.joint
+
+
 def coupling_weight(setup: Setup, iteration) -> jax.Array:
-    cfg = setup.config
-    on = (iteration >= cfg.warmup) & cfg.joint
-    return jnp.where(on, cfg.alpha, 0.0)
+    return jnp.where(_coupled(setup, iteration), setup.config.alpha, 0.0)
 
 
 def _optimise(setup: Setup, x, mu, params, lin):

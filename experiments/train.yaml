@@ -30,6 +30,7 @@ outer:
   use_gains: true
   gains_every: 1          # recompute the feedback gains every this many outer steps (between: reused)
   order: sequential       # sequential (TO, then gains + regression at the new X) | simultaneous (README)
+  policy_branches: false  # true: once coupled, branches start where the policy goes (DAgger-style, README)
   mirror: []              # mirror planes of the character ([y] biped, [y, z] swimmer): the regression
                           #   also learns every sample's mirrored copies (symmetry.py)
   n_memory: 4             # recurrent memory units r
@@ -43,7 +44,7 @@ regression:
   learning_rate: 1.0e-4   # 1e-3 made the fit worse pass after pass (Adam jitter)
   batch_size: 64
   epochs: 20              # sweeps over all samples per outer step (paper's totals: ~50)
-execution:                # used by the test rollouts logged while training (cio-eval has its own)
+execution:                # the policy's T = 1 execution (policy_branches; cio-eval starts from these)
   iterations: 4
   track_weight: 10.0
 checkpoint_every: 25      # also keeps checkpoints/iter_XXXXXX.pkl for the test-error curve

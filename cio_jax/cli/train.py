@@ -47,11 +47,10 @@ def build_setup(cfg: DictConfig):
                                  continuation_start=float(OmegaConf.select(cfg, "continuation.start", default=1.0)),
                                  continuation_ramp=int(OmegaConf.select(cfg, "continuation.ramp_iterations", default=0)),
                                  **OmegaConf.to_container(cfg.outer))
-        ecfg = execute.ExecConfig(**OmegaConf.to_container(cfg.execution))
+        ecfg = execute.ExecConfig(**OmegaConf.to_container(cfg.execution)).validate()
         segs = segments.make_segments(ch, jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1), cfg.n_trials,
                                       cfg.n_branches, cfg.horizon, cfg.distance, cfg.max_heading_offset_deg)
-        setup = outer.make_setup(ch, ocfg, segs, weights)
-        ecfg.validate()
+        setup = outer.make_setup(ch, ocfg, segs, weights, ecfg)
     except (ValueError, TypeError, NotImplementedError) as e:
         raise SystemExit(f"config error: {e}") from None
     return setup, ecfg

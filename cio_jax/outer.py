@@ -19,8 +19,8 @@ linearisation at X̄ serves the gains and the first LM iteration (one Jacobian p
 outer step fewer). Measured: fine on the biped; on the swimmer its coupling cost grew
 instead of falling (README).
 
-`policy_branches`: once coupled, branched segments start where the policy goes from their
-parent's start instead of on the parent's trajectory (`policy_branches.py`, DAgger-style).
+`policy_branch_steps` = k > 0: once coupled, a branched segment starts where the policy gets
+in k steps from its parent's trajectory instead of on it (`policy_branches.py`, DAgger-style).
 
 Coupling starts after `warmup` outer steps (α = 0 before: plain CIO from the trivial
 initialisation, the paper's "optimal trajectories" to start from, with cio-optimize's
@@ -63,7 +63,7 @@ class OuterConfig:
     use_gains: bool = True  # False: ablation no_gains (a_s = 0)
     gains_every: int = 1  # recompute a_s every this many outer steps (reused in between)
     order: str = "sequential"  # "sequential" (TO, then gains + regression) or "simultaneous"
-    policy_branches: bool = False  # children start where the policy goes (policy_branches.py)
+    policy_branch_steps: int = 0  # k > 0: children start k policy steps off their parent (policy_branches.py)
     mirror: tuple[str, ...] = ()  # planes of the character's mirror symmetry: the regression also
     #                               learns every mirrored sample (symmetry.py); () = none
     mu0: float = 1e-2
@@ -82,7 +82,7 @@ class OuterConfig:
                 raise ValueError(f"{name}: must be an integer >= 1, got {v!r}")
         if not 0 < self.continuation_start <= 1:
             raise ValueError(f"continuation_start: must be in (0, 1], got {self.continuation_start}")
-        for name in ("n_memory", "warmup", "continuation_ramp"):
+        for name in ("n_memory", "warmup", "continuation_ramp", "policy_branch_steps"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):
                 raise ValueError(f"{name}: must be an integer >= 0, got {v!r}")
@@ -166,9 +166,9 @@ def task_params(setup: Setup, state: TrainState, key, alpha):
     n = state.mu.shape[0]
     dtype = state.mu.dtype
     tasks, ptask = segments_lib.initial_states(ch, setup.segments, state.x, cfg.n_memory, dtype)
-    if cfg.policy_branches:
+    if cfg.policy_branch_steps:
         moved = lambda: policy_branches.policy_starts(ch, cfg.policy, setup.execution, setup.weights, state.policy,
-                                                      setup.segments, tasks, ptask, cfg.horizon)
+                                                      setup.segments, state.x, tasks, ptask, cfg.policy_branch_steps)
         tasks, ptask = jax.lax.cond(_coupled(setup, state.iteration), moved, lambda: (tasks, ptask))
     noise = cfg.sensor_noise * jax.random.normal(key, (n, cfg.horizon, ds), dtype)
     lm_iteration = state.iteration * cfg.to_iterations

@@ -3,16 +3,21 @@
 `segments.initial_states` starts a child segment at step b of its parent's optimised
 trajectory X̄_parent. The network, run alone, leaves that trajectory within a few steps
 (cio-eval's training-task drift), and then meets states no trajectory ever visited. With
-`outer.policy_branches`, once the coupling is on, a child starts instead at the state the
-policy reaches after b control steps (execute.py, noiseless, T = 1 execution) from its
-parent's start toward its parent's goal — pose, incoming velocity, previous forces and
-memory — and its goal keeps its offset from that start. The trajectory optimiser then
-supplies the optimal way on from the states the policy actually reaches, as DAgger
-queries an expert on the learner's own states.
+`outer.policy_branch_steps` = k > 0, once the coupling is on, a child starts instead at
+the state the policy reaches (execute.py, noiseless, T = 1 execution, toward the parent's
+goal) after k' = min(k, b) control steps from the parent's trajectory at step b − k' —
+pose, incoming velocity, previous forces and memory — and its goal keeps its offset from
+that start. The trajectory optimiser then supplies the optimal way on from states the
+policy actually reaches, as DAgger queries an expert on the learner's own states.
 
-Depth by depth (a child's start needs its parent's): for depth d = 1 … B, every segment
-at depth d − 1 is rolled out for T steps (one vmapped `lax.scan`), and each child takes the
-state at its branch step. Cost per outer step: n_trials × B × T control steps.
+k bounds how far off the trajectories the starts may be: rolling the policy from the
+parent's very start (k ≥ T) made the swimmer's costs explode as soon as the coupling
+began (CIO cost 1.3 → 22000 within 4 outer steps: the young network sends the children
+where no 2 s trajectory reaches the goal; README).
+
+Depth by depth (a child's start at b − k' = 0 is its parent's start, which may itself
+have moved): per depth one vmapped `lax.scan` of k + 1 steps over that depth's children (the last one
+gives the child's initial velocity). Cost per outer step: (N − n_trials) × (k + 1) control steps.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from cio_jax import configuration, costs, execute, physics
 from cio_jax.character import Character
 from cio_jax.coupling import PolicyTask
 from cio_jax.segments import Segments
+from cio_jax.trajectory import Trajectory
 
 
 def depths(segments: Segments) -> np.ndarray:
@@ -39,37 +45,45 @@ def depths(segments: Segments) -> np.ndarray:
     return depth
 
 
-def policy_starts(ch: Character, pconfig, econfig, weights, pol, segments: Segments, task: costs.TaskData,
-                  ptask: PolicyTask, horizon: int) -> tuple[costs.TaskData, PolicyTask]:
+def policy_starts(ch: Character, pconfig, econfig, weights, pol, segments: Segments, x: Trajectory,
+                  task: costs.TaskData, ptask: PolicyTask, steps: int) -> tuple[costs.TaskData, PolicyTask]:
     """`initial_states`' (task, ptask) [N] with every child's start moved to the state the
-    policy reaches from its parent's start after the child's branch step."""
+    policy reaches after k' = min(steps, b) control steps from its parent's trajectory x
+    [N] at step b − k' (b its branch step)."""
     depth = depths(segments)
     parent = np.asarray(segments.parent)
-    steps = jnp.broadcast_to  # goals and headings are constant over a rollout
+    diff = jax.vmap(lambda a, c: configuration.difference(ch, a, c))
 
     def roll(q, v_prev, f_prev, r, goal, heading):
         start = execute.ExecState(q=q, v_prev=v_prev, f_prev=f_prev, r=r)
         return execute.visited_states(ch, pconfig, econfig, weights, pol, start,
-                                      steps(goal, (horizon, 3)), steps(heading, (horizon,)))
+                                      jnp.broadcast_to(goal, (steps + 1, 3)), jnp.broadcast_to(heading, (steps + 1,)))
 
     for d in range(1, int(depth.max(initial=0)) + 1):
         kids = np.flatnonzero(depth == d)
         if kids.size == 0:
             continue
         par = parent[kids]
-        states = jax.vmap(roll)(task.q_init[par], ptask.v_prev[par], ptask.f_prev[par], ptask.r_init[par],
-                                task.goal[par], task.heading[par])  # [K, T + 1, ...]
         b = segments.branch_step[kids]
-        at = lambda a, k=0: a[jnp.arange(kids.size), b + k]
-        q_b = at(states.q)
-        v_init = jax.vmap(lambda a, c: configuration.difference(ch, a, c))(q_b, at(states.q, 1)) / ch.dt
+        k = jnp.minimum(b, steps)
+        j = b - k  # the rollout starts on the parent's trajectory at step j (j = 0: the parent's start)
+        on_start = (j == 0)
+        pick = lambda at0, later: jnp.where(on_start.reshape((-1,) + (1,) * (later.ndim - 1)), at0, later)
+        q_j = pick(task.q_init[par], x.q[par, j])
+        v_j = pick(ptask.v_prev[par], diff(x.q[par, jnp.maximum(j - 1, 0)], x.q[par, j]) / ch.dt)
+        f_j = pick(ptask.f_prev[par], x.f[par, jnp.maximum(j - 1, 0)])
+        r_j = pick(ptask.r_init[par], x.r[par, j])
+        states = jax.vmap(roll)(q_j, v_j, f_j, r_j, task.goal[par], task.heading[par])  # [K, steps + 2, ...]
+        rows = jnp.arange(kids.size)
+        q_b = states.q[rows, k]
+        v_init = states.v_prev[rows, k + 1]  # the policy's next velocity, as a parent's next step
         start = jax.vmap(lambda q: physics.forward_kinematics(ch, q).xpos[ch.root_body])(q_b)
         goal = start + segments.offset[kids].astype(start.dtype)
         if ch.spec.goal_space == "horizontal":
             goal = goal.at[:, 2].set(start[:, 2])
         task = task._replace(q_init=task.q_init.at[kids].set(q_b), v_init=task.v_init.at[kids].set(v_init),
                              goal=task.goal.at[kids].set(goal))
-        ptask = PolicyTask(v_prev=ptask.v_prev.at[kids].set(at(states.v_prev)),
-                           f_prev=ptask.f_prev.at[kids].set(at(states.f_prev)),
-                           r_init=ptask.r_init.at[kids].set(at(states.r)))
+        ptask = PolicyTask(v_prev=ptask.v_prev.at[kids].set(states.v_prev[rows, k]),
+                           f_prev=ptask.f_prev.at[kids].set(states.f_prev[rows, k]),
+                           r_init=ptask.r_init.at[kids].set(states.r[rows, k]))
     return task, ptask

@@ -30,7 +30,8 @@ outer:
   use_gains: true
   gains_every: 1          # recompute the feedback gains every this many outer steps (between: reused)
   order: sequential       # sequential (TO, then gains + regression at the new X) | simultaneous (README)
-  policy_branches: false  # true: once coupled, branches start where the policy goes (DAgger-style, README)
+  policy_branch_steps: 0  # k > 0: once coupled, a branch starts where the policy gets in k steps from
+                          #   its parent's trajectory (DAgger-style, README); 0 = on the trajectory
   mirror: []              # mirror planes of the character ([y] biped, [y, z] swimmer): the regression
                           #   also learns every sample's mirrored copies (symmetry.py)
   n_memory: 4             # recurrent memory units r

@@ -34,6 +34,7 @@ def test_defaults_compose():
     ("outer.gains_every=0", "gains_every: must be an integer >= 1"),
     ("policy_frame=wing", "policy_frame: must be 'goal' or 'body'"),
     ("outer.mirror=[w]", "mirror: unknown plane 'w'"),
+    ("outer.policy_branch_steps=-1", "policy_branch_steps: must be an integer >= 0"),
     ("outer.mirror=[x]", "geom 'nose' has no mirror partner"),
 ])
 def test_bad_values_are_named(override, message):

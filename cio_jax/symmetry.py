@@ -169,6 +169,9 @@ def mirror(ch: Character, planes, n_memory: int) -> Mirror:
     free = observation._free_root(ch)
     dof = int(ch.root_dofs[0])
     nv = ch.nv
+    if not np.allclose(_reference_frame(ch)[2], np.eye(3), atol=_TOL):
+        raise ValueError("mirror: the reference pose's root is rotated; the mirror planes are the root's axes "
+                         "at the reference pose, which must be the world's (the policy frame's)")
     _check_geoms(ch, diag)
     joints = _joint_map(ch, diag)
     contacts = _contact_map(ch, diag)

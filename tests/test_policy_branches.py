@@ -13,6 +13,9 @@ import pytest
 
 from cio_jax import configuration, execute, outer, physics, policy, policy_branches, regression, segments
 
+# slow (make test-slow): compiling the policy's rollouts inside task_params takes ~2 min here
+pytestmark = pytest.mark.slow
+
 T = 5
 K = 2
 

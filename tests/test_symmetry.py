@@ -131,10 +131,11 @@ def test_cio_cost_is_mirror_invariant(request, name, planes):
     a0 = np.concatenate([v0, np.zeros(3 * ch.n_contacts)])
     v2 = symmetry.apply(m, jnp.zeros(m.s_index.size), jnp.asarray(a0))[1][:ch.nv]
     costs = []
+    term_costs = jax.jit(lambda x, p: solver.term_costs(prob, x, p))  # one compile for both scenes
     for qq, ff, g, h, v in ((q, f, goal, heading, v0), (q2, f2, goal2, heading2, np.asarray(v2))):
         task = TaskData(jnp.asarray(qq[0]), jnp.asarray(v), jnp.asarray(g), jnp.asarray(h))
         params = CostParams(task, CostWeights(), jnp.asarray(1.0))
-        terms = solver.term_costs(prob, Trajectory(jnp.asarray(qq), jnp.asarray(ff), jnp.asarray(r)), params)
+        terms = term_costs(Trajectory(jnp.asarray(qq), jnp.asarray(ff), jnp.asarray(r)), params)
         costs.append({k: float(v) for k, v in terms.items()})
     for k in costs[0]:
         assert costs[1][k] == pytest.approx(costs[0][k], rel=1e-9, abs=1e-9), k

@@ -26,10 +26,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax import configuration, costs, execute, physics
+from cio_jax import costs, execute
 from cio_jax.character import Character
 from cio_jax.coupling import PolicyTask
-from cio_jax.segments import Segments
+from cio_jax.segments import Segments, goals_from, trajectory_state, where_rows
 from cio_jax.trajectory import Trajectory
 
 
@@ -52,7 +52,6 @@ def policy_starts(ch: Character, pconfig, econfig, weights, pol, segments: Segme
     [N] at step b − k' (b its branch step)."""
     depth = depths(segments)
     parent = np.asarray(segments.parent)
-    diff = jax.vmap(lambda a, c: configuration.difference(ch, a, c))
 
     def roll(q, v_prev, f_prev, r, goal, heading):
         start = execute.ExecState(q=q, v_prev=v_prev, f_prev=f_prev, r=r)
@@ -61,28 +60,19 @@ def policy_starts(ch: Character, pconfig, econfig, weights, pol, segments: Segme
 
     for d in range(1, int(depth.max(initial=0)) + 1):
         kids = np.flatnonzero(depth == d)
-        if kids.size == 0:
-            continue
         par = parent[kids]
         b = segments.branch_step[kids]
         k = jnp.minimum(b, steps)
         j = b - k  # the rollout starts on the parent's trajectory at step j (j = 0: the parent's start)
-        on_start = (j == 0)
-        pick = lambda at0, later: jnp.where(on_start.reshape((-1,) + (1,) * (later.ndim - 1)), at0, later)
-        q_j = pick(task.q_init[par], x.q[par, j])
-        v_j = pick(ptask.v_prev[par], diff(x.q[par, jnp.maximum(j - 1, 0)], x.q[par, j]) / ch.dt)
-        f_j = pick(ptask.f_prev[par], x.f[par, jnp.maximum(j - 1, 0)])
-        r_j = pick(ptask.r_init[par], x.r[par, j])
-        states = jax.vmap(roll)(q_j, v_j, f_j, r_j, task.goal[par], task.heading[par])  # [K, steps + 2, ...]
+        on_x = trajectory_state(ch, x, par, j)
+        on_start = (task.q_init[par], ptask.v_prev[par], ptask.f_prev[par], ptask.r_init[par])
+        begin = [where_rows(j == 0, a, c) for a, c in zip(on_start, on_x)]
+        states = jax.vmap(roll)(*begin, task.goal[par], task.heading[par])  # [K, steps + 2, ...]
         rows = jnp.arange(kids.size)
         q_b = states.q[rows, k]
         v_init = states.v_prev[rows, k + 1]  # the policy's next velocity, as a parent's next step
-        start = jax.vmap(lambda q: physics.forward_kinematics(ch, q).xpos[ch.root_body])(q_b)
-        goal = start + segments.offset[kids].astype(start.dtype)
-        if ch.spec.goal_space == "horizontal":
-            goal = goal.at[:, 2].set(start[:, 2])
         task = task._replace(q_init=task.q_init.at[kids].set(q_b), v_init=task.v_init.at[kids].set(v_init),
-                             goal=task.goal.at[kids].set(goal))
+                             goal=task.goal.at[kids].set(goals_from(ch, segments.offset[kids], q_b)))
         ptask = PolicyTask(v_prev=ptask.v_prev.at[kids].set(states.v_prev[rows, k]),
                            f_prev=ptask.f_prev.at[kids].set(states.f_prev[rows, k]),
                            r_init=ptask.r_init.at[kids].set(states.r[rows, k]))

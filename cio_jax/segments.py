@@ -61,6 +61,29 @@ def root_trials(segments: Segments) -> np.ndarray:
     return np.flatnonzero(np.asarray(segments.parent) < 0)
 
 
+def where_rows(mask, a, b):
+    """a where mask [K] else b, row by row (any trailing shape)."""
+    return jnp.where(mask.reshape((-1,) + (1,) * (b.ndim - 1)), a, b)
+
+
+def trajectory_state(ch: Character, x: Trajectory, p, j):
+    """The state of trajectories x at steps j [K] of tasks p [K], as a segment starting
+    there needs it: (pose, incoming velocity, previous forces, memory); at j = 0 the
+    incoming velocity is 0 and the forces those of step 0."""
+    q_j = x.q[p, j]
+    before = jnp.maximum(j - 1, 0)
+    v_prev = jax.vmap(lambda a, c: configuration.difference(ch, a, c))(x.q[p, before], q_j) / ch.dt
+    return q_j, v_prev, x.f[p, before], x.r[p, j]
+
+
+def goals_from(ch: Character, offset, q0):
+    """Goals [K, 3] at `offset` [K, 3] from the root of the start poses q0 [K, nq]
+    (walkers: at the start's height)."""
+    start = jax.vmap(lambda q: physics.forward_kinematics(ch, q).xpos[ch.root_body])(q0)
+    goal = start + offset.astype(start.dtype)
+    return goal.at[:, 2].set(start[:, 2]) if ch.spec.goal_space == "horizontal" else goal
+
+
 def initial_states(ch: Character, segments: Segments, x: Trajectory | None, n_memory: int,
                    dtype=jnp.float64) -> tuple[costs.TaskData, PolicyTask]:
     """Every segment's initial state and goal; roots from the reference pose at rest, the
@@ -76,20 +99,15 @@ def initial_states(ch: Character, segments: Segments, x: Trajectory | None, n_me
         is_child = segments.parent >= 0
         p = jnp.maximum(segments.parent, 0)
         b = segments.branch_step
-        q_b = x.q[p, b]
-        diff = jax.vmap(lambda a, c: configuration.difference(ch, a, c))
-        child_v_init = diff(q_b, x.q[p, b + 1]) / ch.dt
-        child_v_prev = diff(x.q[p, jnp.maximum(b - 1, 0)], q_b) / ch.dt
-        pick = lambda child, root: jnp.where(is_child.reshape((-1,) + (1,) * (root.ndim - 1)), child, root)
-        q0 = pick(q_b, q0)
-        v_init = pick(child_v_init, v_init)
-        v_prev = pick(child_v_prev, v_prev)
-        f_prev = pick(x.f[p, jnp.maximum(b - 1, 0)], f_prev)
-        r_init = pick(x.r[p, b], r_init)
-    start = jax.vmap(lambda q: physics.forward_kinematics(ch, q).xpos[ch.root_body])(q0)
-    goal = start + segments.offset.astype(dtype)
+        q_b, child_v_prev, child_f_prev, child_r = trajectory_state(ch, x, p, b)
+        child_v_init = jax.vmap(lambda a, c: configuration.difference(ch, a, c))(q_b, x.q[p, b + 1]) / ch.dt
+        q0 = where_rows(is_child, q_b, q0)
+        v_init = where_rows(is_child, child_v_init, v_init)
+        v_prev = where_rows(is_child, child_v_prev, v_prev)
+        f_prev = where_rows(is_child, child_f_prev, f_prev)
+        r_init = where_rows(is_child, child_r, r_init)
+    goal = goals_from(ch, segments.offset, q0)
     if ch.spec.goal_space == "horizontal":
-        goal = goal.at[:, 2].set(start[:, 2])
         heading = jnp.arctan2(segments.offset[:, 1], segments.offset[:, 0]) + segments.heading_offset
     else:
         heading = jnp.zeros(n, dtype)

@@ -62,10 +62,10 @@ def _partner(points: np.ndarray, target: np.ndarray) -> int | None:
     return int(hit[0]) if hit.size else None
 
 
-def _joint_map(ch: Character, diag: np.ndarray):
-    """(partner, sign) of every non-root joint under M = diag(diag)."""
+def _joint_map(ch: Character, diag: np.ndarray, ref):
+    """(partner, sign) of every non-root joint under M = diag(diag); `ref` = _reference_frame(ch)."""
     m = ch.mj_model
-    d, p0, r0 = _reference_frame(ch)
+    d, p0, r0 = ref
     root = {int(m.dof_jntid[i]) for i in ch.root_dofs}
     joints = [j for j in range(m.njnt) if j not in root]
     anchor = (d.xanchor[joints] - p0) @ r0  # rows R0ᵀ(x − p0)
@@ -98,7 +98,7 @@ def _joint_map(ch: Character, diag: np.ndarray):
             if not np.isclose(arr[j], arr[partner]):
                 raise ValueError(f"mirror: joint {name!r} {field} {arr[j]} differs from its partner's {arr[partner]}")
         out[j] = (partner, sign)
-    actuated = set(int(m.jnt_dofadr[j]) for j in joints if int(m.jnt_dofadr[j]) in set(ch.actuated_dofs.tolist()))
+    actuated = set(ch.actuated_dofs.tolist())
     for j, (jp, _) in out.items():
         if (int(m.jnt_dofadr[j]) in actuated) != (int(m.jnt_dofadr[jp]) in actuated):
             raise ValueError(f"mirror: joint {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j)!r} and its "
@@ -106,8 +106,8 @@ def _joint_map(ch: Character, diag: np.ndarray):
     return out
 
 
-def _contact_map(ch: Character, diag: np.ndarray) -> np.ndarray:
-    d, p0, r0 = _reference_frame(ch)
+def _contact_map(ch: Character, diag: np.ndarray, ref) -> np.ndarray:
+    d, p0, r0 = ref
     world = d.xpos[ch.contact_body] + np.einsum("cij,cj->ci", d.xmat[ch.contact_body].reshape(-1, 3, 3),
                                                  ch.contact_local_pos)
     local = (world - p0) @ r0
@@ -121,11 +121,11 @@ def _contact_map(ch: Character, diag: np.ndarray) -> np.ndarray:
     return out
 
 
-def _check_geoms(ch: Character, diag: np.ndarray) -> None:
+def _check_geoms(ch: Character, diag: np.ndarray, ref) -> None:
     """Mass and fluid plates sit on geoms: each needs a partner of the same type and size at
     its reflected centre (reference pose, root frame)."""
     m = ch.mj_model
-    d, p0, r0 = _reference_frame(ch)
+    d, p0, r0 = ref
     local = (d.geom_xpos - p0) @ r0
     for g in range(m.ngeom):
         if m.geom_bodyid[g] == 0:
@@ -169,12 +169,13 @@ def mirror(ch: Character, planes, n_memory: int) -> Mirror:
     free = observation._free_root(ch)
     dof = int(ch.root_dofs[0])
     nv = ch.nv
-    if not np.allclose(_reference_frame(ch)[2], np.eye(3), atol=_TOL):
+    ref = _reference_frame(ch)
+    if not np.allclose(ref[2], np.eye(3), atol=_TOL):
         raise ValueError("mirror: the reference pose's root is rotated; the mirror planes are the root's axes "
                          "at the reference pose, which must be the world's (the policy frame's)")
-    _check_geoms(ch, diag)
-    joints = _joint_map(ch, diag)
-    contacts = _contact_map(ch, diag)
+    _check_geoms(ch, diag, ref)
+    joints = _joint_map(ch, diag, ref)
+    contacts = _contact_map(ch, diag, ref)
     if not np.allclose(reflect_pose(ch, ch.reference_qpos, planes), ch.reference_qpos, atol=_TOL):
         raise ValueError("mirror: the reference pose is not mirror-symmetric (its reflection differs), "
                          "so mirrored samples would start elsewhere")
@@ -231,7 +232,7 @@ def reflect_pose(ch: Character, q, planes) -> np.ndarray:
     out = q.copy()
     out[free:free + 3] = diag * q[free:free + 3]
     out[free + 4:free + 7] = det * diag * q[free + 4:free + 7]  # quaternion of M R M: (w, det M v)
-    for j, (jp, sg) in _joint_map(ch, diag).items():
+    for j, (jp, sg) in _joint_map(ch, diag, _reference_frame(ch)).items():
         out[int(m.jnt_qposadr[jp])] = sg * q[int(m.jnt_qposadr[j])]
     return out
 

@@ -11,6 +11,11 @@
     4. one regression pass over all (s + ε, a + a_s ε) with ε frozen (`regression.py`),
        and over their mirrored copies when `mirror` names planes (`symmetry.py`)
 
+3 and 4 (the "fit") run in every step, or with `fit_warmup = k` only from k steps before
+the coupling starts: the earlier warm-up steps are CIO alone (a `lax.cond`, so they skip
+the gains and the regression, about half of a step's time), and the network is first
+fitted to nearly converged trajectories instead of to the warm-up's moving targets.
+
 `order="sequential"` (default): 2, then 3 and 4 at the new trajectories (the paper's
 alternation). `order="simultaneous"`: 3 and 4 at X̄ while 2 moves the trajectories
 against θ̄ — both update from (X̄, θ̄), as in the paper's distributed set-up where the
@@ -66,6 +71,7 @@ class OuterConfig:
     policy_branch_steps: int = 0  # k > 0: children start k policy steps off their parent (policy_branches.py)
     mirror: tuple[str, ...] = ()  # planes of the character's mirror symmetry: the regression also
     #                               learns every mirrored sample (symmetry.py); () = none
+    fit_warmup: int | None = None  # gains + regression only in the last k warm-up steps (None: all)
     mu0: float = 1e-2
     continuation_start: float = 1.0  # physics scale at LM iteration 0 (cio-optimize's continuation)
     continuation_ramp: int = 0  # LM iterations (outer steps × to_iterations) to reach scale 1
@@ -91,6 +97,9 @@ class OuterConfig:
                 raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
         if not self.lam > 0:
             raise ValueError(f"lam: must be > 0, got {self.lam}")
+        if self.fit_warmup is not None and not (isinstance(self.fit_warmup, int) and self.fit_warmup >= 1):
+            raise ValueError(f"fit_warmup: must be null (fit in every warm-up step) or an integer >= 1 (the "
+                             f"normaliser is set from the data of the warm-up's fitted steps), got {self.fit_warmup!r}")
         if self.order not in ("sequential", "simultaneous"):
             raise ValueError(f"order: must be 'sequential' or 'simultaneous', got {self.order!r}")
         self.policy.validate()
@@ -116,6 +125,7 @@ class OuterMetrics(NamedTuple):
     regression_loss: jax.Array  # [] mean minibatch loss of the pass
     gain_norm: jax.Array  # [] RMS of a_s
     alpha: jax.Array  # [] coupling weight in use
+    fitted: jax.Array  # [] bool: gains and regression ran in this step (`fit_warmup`)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -189,6 +199,11 @@ def _coupled(setup: Setup, iteration) -> jax.Array:
     return (iteration >= setup.config.warmup) & setup.config.joint
 
 
+def fit_start(config: OuterConfig) -> int:
+    """The first outer step that computes gains and regresses."""
+    return 0 if config.fit_warmup is None else max(config.warmup - config.fit_warmup, 0)
+
+
 def coupling_weight(setup: Setup, iteration) -> jax.Array:
     return jnp.where(_coupled(setup, iteration), setup.config.alpha, 0.0)
 
@@ -231,15 +246,19 @@ def _gains(setup: Setup, state: TrainState, x, params, lin):
     if cfg.gains_every == 1:
         return compute()
     # a real branch (the predicate is one scalar): the skipped steps cost nothing
-    return jax.lax.cond(state.iteration % cfg.gains_every == 0, compute, lambda: state.gains)
+    return jax.lax.cond((state.iteration - fit_start(cfg)) % cfg.gains_every == 0, compute, lambda: state.gains)
 
 
-def _regress(setup: Setup, state: TrainState, x, params, gains, key):
-    """One regression pass on the noisy samples of x and their mirrored copies;
-    (PassResult, clean samples of x alone)."""
-    cfg, ch = setup.config, setup.ch
-    s, a = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, PARAM_AXES))(x, params)
-    s, a = s.reshape(-1, s.shape[-1]), a.reshape(-1, a.shape[-1])
+def _samples(setup: Setup, x, params) -> regression.Samples:
+    """The clean samples (s, a) [N·T, ds / da] of the trajectories x."""
+    s, a = jax.vmap(lambda xi, p: coupling.state_action(setup.ch, xi, p), in_axes=(0, PARAM_AXES))(x, params)
+    return regression.Samples(s.reshape(-1, s.shape[-1]), a.reshape(-1, a.shape[-1]))
+
+
+def _regress(setup: Setup, state: TrainState, clean: regression.Samples, params, gains, key) -> regression.PassResult:
+    """One regression pass on the noisy samples of `clean` and their mirrored copies."""
+    cfg = setup.config
+    s, a = clean
     track = state.iteration < jnp.maximum(cfg.warmup, 1)
     fresh = policy_lib.normalizer(*symmetry.augment(setup.mirrors, s, a), cfg.policy.std_floor,
                                   state.policy.norm.a_mean.dtype)
@@ -247,9 +266,25 @@ def _regress(setup: Setup, state: TrainState, x, params, gains, key):
     pol = policy_lib.Policy(net=state.policy.net, norm=norm)
     noisy = regression.noisy_samples(s, a, params.noise.reshape(s.shape), gains.reshape(-1, *gains.shape[-2:]))
     samples = regression.Samples(*symmetry.augment(setup.mirrors, noisy.inputs, noisy.targets))
-    reg = regression.regression_pass(cfg.policy, cfg.regression, pol, state.opt_state, samples, key,
-                                     cfg.alpha, cfg.eta)
-    return reg, regression.Samples(s, a)
+    return regression.regression_pass(cfg.policy, cfg.regression, pol, state.opt_state, samples, key,
+                                      cfg.alpha, cfg.eta)
+
+
+def _fit(setup: Setup, state: TrainState, x, params, lin, key):
+    """Gains and one regression pass at x, or (with `fit_warmup`, early in the warm-up)
+    neither: (gains, PassResult, clean samples of x, fitted)."""
+    clean = _samples(setup, x, params)
+
+    def run():
+        gains = _gains(setup, state, x, params, lin)
+        return gains, _regress(setup, state, clean, params, gains, key)
+
+    if setup.config.fit_warmup is None:
+        return (*run(), clean, jnp.asarray(True))
+    fitted = state.iteration >= fit_start(setup.config)
+    skip = lambda: (state.gains, regression.PassResult(state.policy, state.opt_state,
+                                                       jnp.zeros((), state.mu.dtype)))  # loss: trajectory precision
+    return (*jax.lax.cond(fitted, run, skip), clean, fitted)
 
 
 def outer_step(setup: Setup, state: TrainState, key) -> tuple[TrainState, OuterMetrics]:
@@ -263,13 +298,11 @@ def outer_step(setup: Setup, state: TrainState, key) -> tuple[TrainState, OuterM
         # gains and regression at X̄, TO against θ̄: one linearisation at X̄ serves the gains
         # and the first LM iteration
         lin = jax.vmap(lambda xi, p: solver.linearize(prob, xi, p), in_axes=(0, PARAM_AXES))(state.x, params)
-        new_gains = _gains(setup, state, state.x, params, lin)
-        reg, clean = _regress(setup, state, state.x, params, new_gains, k_reg)
+        new_gains, reg, clean, fitted = _fit(setup, state, state.x, params, lin, k_reg)
         st = _optimise(setup, state.x, state.mu, params, lin)
     else:  # sequential: TO, then gains and regression at the new trajectories
         st = _optimise(setup, state.x, state.mu, params, None)
-        new_gains = _gains(setup, state, st.x, params, None)
-        reg, clean = _regress(setup, state, st.x, params, new_gains, k_reg)
+        new_gains, reg, clean, fitted = _fit(setup, state, st.x, params, None, k_reg)
     x = st.x
 
     terms = jax.vmap(lambda xi, p: solver.term_costs(prob, xi, p), in_axes=(0, PARAM_AXES))(x, params)
@@ -280,7 +313,7 @@ def outer_step(setup: Setup, state: TrainState, key) -> tuple[TrainState, OuterM
     metrics = OuterMetrics(
         iteration=state.iteration, cost=st.cost, cio_cost=st.cost - extra, coupling_cost=coupling_cost,
         train_error=regression.error(cfg.policy, reg.policy, clean), regression_loss=reg.loss,
-        gain_norm=jnp.sqrt(jnp.mean(new_gains**2)), alpha=alpha)
+        gain_norm=jnp.sqrt(jnp.mean(new_gains**2)), alpha=alpha, fitted=fitted)
     return new_state, metrics
 
 

@@ -27,8 +27,9 @@ def metrics_row(m: outer.OuterMetrics) -> dict:
         "cio_cost_mean": float(np.mean(np.asarray(m.cio_cost))),
         "coupling_cost_mean": float(np.mean(np.asarray(m.coupling_cost))),
         "train_error": float(m.train_error),
-        "regression_loss": float(m.regression_loss),
+        "regression_loss": float(m.regression_loss) if bool(m.fitted) else None,  # None: no pass (fit_warmup)
         "gain_rms": float(m.gain_norm),
+        "fitted": bool(m.fitted),
     }
 
 

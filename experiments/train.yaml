@@ -32,6 +32,8 @@ outer:
   order: sequential       # sequential (TO, then gains + regression at the new X) | simultaneous (README)
   policy_branch_steps: 0  # k > 0: once coupled, a branch starts where the policy gets in k steps from
                           #   its parent's trajectory (DAgger-style, README); 0 = on the trajectory
+  fit_warmup: null        # k: gains + regression only in the last k warm-up steps (earlier: CIO alone,
+                          #   about half the step time); null = in every step
   mirror: []              # mirror planes of the character ([y] biped, [y, z] swimmer): the regression
                           #   also learns every sample's mirrored copies (symmetry.py)
   n_memory: 4             # recurrent memory units r

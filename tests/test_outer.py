@@ -134,3 +134,31 @@ def test_simultaneous_order_compiles_once_and_resumes(setup, tmp_path):
     assert rows[1]["coupling_cost_mean"] > 0.0 and all(np.isfinite(v) for r in rows for v in r.values())
     with pytest.raises(ValueError, match="order"):
         dataclasses.replace(base.config, order="random").validate()
+
+
+def test_fit_warmup_skips_the_early_fit(setup):
+    """fit_warmup = 1 with warmup = 3: steps 0 and 1 are CIO alone (policy, optimiser state
+    and gains exactly the initial ones, no regression loss), step 2 fits (the normaliser is
+    set from its data, gains non-zero), and the trajectories of a CIO-only step equal
+    those of the default's (its TO does not depend on the network while α = 0)."""
+    import dataclasses
+
+    base = setup["setup"]
+    cfg = dataclasses.replace(base.config, warmup=3)
+    late = outer.make_setup(base.ch, dataclasses.replace(cfg, fit_warmup=1), base.segments)
+    st0 = setup["state0"]
+    rows = []
+    final = training.train(outer.compiled_outer_step(late), st0, SEED, 3, lambda st, row: rows.append((st, row)))
+    ref = training.train(setup["step"], st0, SEED, 1)  # the module's setup: α = 0 in step 0 too
+    for st, row in rows[:2]:
+        assert not row["fitted"] and row["regression_loss"] is None
+        for a, b in zip(jax.tree.leaves((st.policy, st.opt_state, st.gains)),
+                        jax.tree.leaves((st0.policy, st0.opt_state, st0.gains))):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(np.asarray(rows[0][0].x.q), np.asarray(ref.x.q))
+    assert rows[2][1]["fitted"] and np.isfinite(rows[2][1]["regression_loss"])
+    assert np.any(np.asarray(final.gains) != 0.0)
+    assert np.any(np.asarray(final.policy.norm.s_std) != 1.0)
+    assert outer.fit_start(late.config) == 2
+    with pytest.raises(ValueError, match="fit_warmup"):
+        dataclasses.replace(cfg, fit_warmup=0).validate()

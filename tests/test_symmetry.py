@@ -176,7 +176,8 @@ def _regressed_normaliser(ch, planes):
     x = state.x._replace(q=state.x.q.at[:, :, 7:].add(0.2 * rng.normal(size=state.x.q[:, :, 7:].shape)),
                          r=jnp.asarray(rng.normal(size=state.x.r.shape)))
     params = outer.task_params(setup, state, jax.random.PRNGKey(2), 0.0)
-    reg, clean = jax.jit(lambda: outer._regress(setup, state, x, params, state.gains, jax.random.PRNGKey(3)))()
+    clean = outer._samples(setup, x, params)
+    reg = jax.jit(lambda: outer._regress(setup, state, clean, params, state.gains, jax.random.PRNGKey(3)))()
     return reg.policy.norm, clean, symmetry.mirror_group(ch, ("y", "z"), 1)
 
 

@@ -1,0 +1,80 @@
+"""Where the time of one coupled outer step goes: the TO iterations, the feedback gains and
+the regression pass, each jitted alone on the same inputs, against the whole compiled step.
+
+The config is cio-train's (Hydra overrides as arguments after `--`). The state is the
+initial one advanced past the warm-up (`iteration = warmup`, so α > 0 and the policy terms
+are live); the numbers are the medians of `--repeats` calls ended by
+`jax.block_until_ready`, each part's compile time reported apart.
+
+    python benchmarks/outer_step_parts.py --repeats 5 -- experiment=swimmer
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import statistics
+import time
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--out", default="benchmarks/results/outer_step_parts.json")
+    ap.add_argument("overrides", nargs="*", help="cio-train overrides, e.g. experiment=swimmer n_trials=16")
+    args = ap.parse_args()
+
+    from hydra import compose, initialize_config_dir
+
+    from cio_jax.cli.common import CONFIG_DIR, configure_jax
+
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        cfg = compose(config_name="train", overrides=list(args.overrides))
+    configure_jax(cfg.x64, None)
+    import jax
+    import jax.numpy as jnp
+
+    from cio_jax import outer
+    from cio_jax.cli.train import build_setup
+
+    setup, _ = build_setup(cfg)
+    state = outer.init_state(setup, jax.random.PRNGKey(0))
+    state = state._replace(iteration=jnp.asarray(setup.config.warmup, jnp.int32))
+    key = jax.random.PRNGKey(1)
+    alpha = outer.coupling_weight(setup, state.iteration)
+    params = jax.jit(lambda st, k: outer.task_params(setup, st, k, alpha))(state, key)
+
+    parts = {
+        "outer_step": (lambda st, p, k: outer.outer_step(setup, st, k), ()),
+        "to_iterations": (lambda st, p, k: outer._optimise(setup, st.x, st.mu, p, None), ()),
+        "gains": (lambda st, p, k: outer._gains(setup, st, st.x, p, None), ()),
+        "regression": (lambda st, p, k: outer._regress(setup, st, outer._samples(setup, st.x, p), p, st.gains, k), ()),
+    }
+    rows = {}
+    for name, (fn, _) in parts.items():
+        f = jax.jit(fn)
+        t0 = time.perf_counter()
+        compiled = f.lower(state, params, key).compile()
+        compile_s = time.perf_counter() - t0
+        jax.block_until_ready(compiled(state, params, key))
+        times = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            jax.block_until_ready(compiled(state, params, key))
+            times.append(time.perf_counter() - t0)
+        rows[name] = {"compile_s": compile_s, "median_s": statistics.median(times)}
+        print(f"{name:14s} compile {compile_s:7.1f} s   run {rows[name]['median_s']:.3f} s (median of {args.repeats})",
+              flush=True)
+    total = rows["outer_step"]["median_s"]
+    for name in ("to_iterations", "gains", "regression"):
+        rows[name]["fraction_of_step"] = rows[name]["median_s"] / total
+    out = {"overrides": list(args.overrides), "n_segments": int(state.mu.shape[0]),
+           "samples_per_pass": int(state.mu.shape[0]) * setup.config.horizon, "parts": rows}
+    pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    pathlib.Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

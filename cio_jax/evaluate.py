@@ -27,6 +27,7 @@ import numpy as np
 from cio_jax import configuration, execute, physics, problem as problem_lib
 from cio_jax.character import Character
 from cio_jax.costs import CostWeights, TaskData
+from cio_jax.trajectory import Trajectory
 
 
 class TestCases(NamedTuple):
@@ -134,6 +135,53 @@ def reference_trajectories(ch: Character, cases: TestCases, horizon: int, n_memo
                      goal=cases.goals[:, 0], heading=cases.headings[:, 0])
     prob = problem_lib.make_problem(ch, horizon, n_memory)
     return problem_lib.optimize_tasks(prob, ch, tasks, weights, iterations, continuation_start, ramp_iterations).x
+
+
+# the modules whose code decides a CIO result: a cached reference is stale when one changes
+_CIO_MODULES = ("banded", "configuration", "costs", "fluid", "physics", "problem", "solver", "trajectory")
+
+
+def reference_cache_key(ch: Character, cases: TestCases, horizon: int, iterations: int, weights: CostWeights,
+                        continuation_start: float, ramp_iterations: int) -> str:
+    """A digest of everything `reference_trajectories` depends on: the MJCF file, the
+    starts, first goals and headings, the sizes, the weights and continuation, the float
+    precision and the source of the CIO modules."""
+    import dataclasses
+    import hashlib
+    import pathlib
+
+    h = hashlib.sha256()
+    pkg = pathlib.Path(__file__).parent
+    for name in _CIO_MODULES:
+        h.update((pkg / f"{name}.py").read_bytes())
+    h.update(pathlib.Path(ch.spec.xml).read_bytes())
+    spec = dataclasses.replace(ch.spec, xml=pathlib.Path(ch.spec.xml).name)  # the file's bytes are hashed above
+    h.update(repr((ch.name, spec, horizon, iterations, float(continuation_start), int(ramp_iterations),
+                   dataclasses.astuple(weights), str(cases.q_init.dtype))).encode())
+    for a in (cases.q_init, cases.goals[:, 0], cases.headings[:, 0]):
+        h.update(np.ascontiguousarray(np.asarray(a)).tobytes())
+    return h.hexdigest()[:32]
+
+
+def cached_reference_trajectories(cache_dir, ch: Character, cases: TestCases, horizon: int, iterations: int,
+                                  weights: CostWeights = CostWeights(), continuation_start: float = 1.0,
+                                  ramp_iterations: int = 0) -> tuple[Trajectory, bool]:
+    """`reference_trajectories` (no memory) through an on-disk cache of .npz files keyed by
+    `reference_cache_key`: the evaluations of a sweep or of ablations share one set of test
+    cases, so their CIO references are solved once. (trajectories, loaded from the cache)."""
+    import pathlib
+
+    path = pathlib.Path(cache_dir).expanduser() / (
+        reference_cache_key(ch, cases, horizon, iterations, weights, continuation_start, ramp_iterations) + ".npz")
+    if path.is_file():
+        with np.load(path) as z:
+            return Trajectory(q=jnp.asarray(z["q"]), f=jnp.asarray(z["f"]), r=jnp.asarray(z["r"])), True
+    ref = reference_trajectories(ch, cases, horizon, 0, iterations, weights, continuation_start, ramp_iterations)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, q=np.asarray(ref.q), f=np.asarray(ref.f), r=np.asarray(ref.r))
+    tmp.replace(path)
+    return ref, False
 
 
 def joint_position_error(ch: Character, q_rollout, q_reference) -> np.ndarray:

@@ -9,6 +9,8 @@ fall_ratio: 0.7         # walkers: root below this × standing height = a fall
 joint_noise: 0.02       # rad: start poses are the reference perturbed by this
 n_reference: 16         # rollouts compared with CIO from the same start (joint position error)
 reference_iterations: null   # null: the experiment's CIO `iterations`
+reference_cache: ~/.cache/cio_jax/references   # CIO references solved once per set of test cases
+                        #   (keyed by the model, cases, weights, sizes and the CIO source); null: off
 curve_checkpoints: 6    # training checkpoints evaluated for the test-error curve (0: none)
 execution: null         # overrides of the training run's execution settings
 render:

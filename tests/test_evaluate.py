@@ -54,3 +54,32 @@ def test_rollout_metrics_of_a_known_path(swimmer):
     np.testing.assert_allclose(rm.first_goal_distance, [0.0, 1.0], atol=1e-12)
     np.testing.assert_allclose(rm.root_force_ratio, [np.sqrt(4.0 / 6.0), 1.0], atol=1e-12)
     assert not rm.fell.any() and np.isnan(rm.min_height_ratio).all()  # swimmers cannot fall
+
+
+def test_reference_cache_solves_once_per_case_set(swimmer, tmp_path, monkeypatch):
+    """cio-eval's reference cache: the first call solves (here a stand-in solver that counts
+    its calls) and stores, the second with the same cases, sizes and weights loads the same
+    arrays without solving; other cases or other weights miss."""
+    from cio_jax.costs import CostWeights
+    from cio_jax.trajectory import Trajectory
+
+    calls = []
+
+    def fake_solve(ch, cases, horizon, n_memory, iterations, weights, c0, ramp):
+        calls.append(1)
+        n = cases.q_init.shape[0]
+        rng = np.random.default_rng(len(calls))
+        return Trajectory(q=jnp.asarray(rng.normal(size=(n, horizon + 1, ch.nq))),
+                          f=jnp.zeros((n, horizon + 1, ch.n_contacts, 3)), r=jnp.zeros((n, horizon + 1, 0)))
+
+    monkeypatch.setattr(evaluate, "reference_trajectories", fake_solve)
+    cases = evaluate.make_test_cases(swimmer, jax.random.PRNGKey(0), 2, 10, 5)
+    args = (swimmer, cases, 5, 7)
+    first, hit1 = evaluate.cached_reference_trajectories(tmp_path, *args)
+    again, hit2 = evaluate.cached_reference_trajectories(tmp_path, *args)
+    assert (hit1, hit2, len(calls)) == (False, True, 1)
+    np.testing.assert_array_equal(np.asarray(first.q), np.asarray(again.q))
+    other = evaluate.make_test_cases(swimmer, jax.random.PRNGKey(1), 2, 10, 5)
+    assert not evaluate.cached_reference_trajectories(tmp_path, swimmer, other, 5, 7)[1]
+    assert not evaluate.cached_reference_trajectories(tmp_path, *args, CostWeights(torque=2.0))[1]
+    assert len(calls) == 3 and len(list(tmp_path.glob("*.npz"))) == 3

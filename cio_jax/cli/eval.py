@@ -107,10 +107,17 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     first = evaluate.TestCases(cases.q_init[:n_ref], cases.goals[:n_ref, :horizon], cases.headings[:n_ref, :horizon], switch)
     print(f"[cio-eval] reference: CIO of {n_ref} test starts to their first goal ({ref_iters} iterations)...", flush=True)
     t1 = time.perf_counter()
-    ref = evaluate.reference_trajectories(ch, first, horizon, 0, ref_iters, setup.weights,
-                                          setup.config.continuation_start, setup.config.continuation_ramp)
+    ref_args = (ch, first, horizon, ref_iters, setup.weights, setup.config.continuation_start,
+                setup.config.continuation_ramp)
+    cache = cfg.get("reference_cache")
+    if cache:
+        ref, reference_cached = evaluate.cached_reference_trajectories(cache, *ref_args)
+    else:
+        ref, reference_cached = evaluate.reference_trajectories(*ref_args[:3], 0, *ref_args[3:]), False
     jax.block_until_ready(ref)
     reference_s = time.perf_counter() - t1
+    if reference_cached:
+        print(f"[cio-eval] reference: loaded from the cache {cache}", flush=True)
     jpe = evaluate.joint_position_error(ch, ro.q[:n_ref], ref.q)
 
     curve = []
@@ -163,7 +170,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
                      for d, s, f, r, h, g in zip(*rm)],
         "test_error_curve": curve,
         "training_tasks": training_tasks,
-        "timing": {"rollouts_s": rollout_s, "reference_s": reference_s},
+        "timing": {"rollouts_s": rollout_s, "reference_s": reference_s, "reference_cached": reference_cached},
         "train_time_s": meta.get("train_s"),
     }
     write_json(out_dir / "eval.json", result)

@@ -32,10 +32,10 @@ DEMO_MIRROR_swimmer := [y,z]
 DEMO_MIRROR_biped := [y]
 demo: install
 	$(VENV)/bin/cio-train experiment=$(DEMO_EXPERIMENT) n_trials=4 n_branches=1 outer_iterations=80 outer.warmup=50 \
-	  policy.hidden=64 policy.layers=2 'outer.mirror=$(DEMO_MIRROR_$(DEMO_EXPERIMENT))' regression.epochs=5 \
+	  outer.fit_warmup=10 policy.hidden=64 policy.layers=2 'outer.mirror=$(DEMO_MIRROR_$(DEMO_EXPERIMENT))' regression.epochs=5 \
 	  checkpoint_every=20 hydra.run.dir=runs/demo/train
 	$(VENV)/bin/cio-eval checkpoint=runs/demo/train/checkpoint.pkl n_rollouts=8 n_reference=2 \
-	  reference_iterations=150 curve_checkpoints=3 hydra.run.dir=runs/demo/eval
+	  reference_iterations=150 curve_checkpoints=3 training_tasks=false hydra.run.dir=runs/demo/eval
 
 # Trajectory optimisation only: 4 biped tasks, video into runs/demo-optimize/.
 demo-optimize: install

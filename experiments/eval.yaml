@@ -11,6 +11,7 @@ n_reference: 16         # rollouts compared with CIO from the same start (joint 
 reference_iterations: null   # null: the experiment's CIO `iterations`
 reference_cache: ~/.cache/cio_jax/references   # CIO references solved once per set of test cases
                         #   (keyed by the model, cases, weights, sizes and the CIO source); null: off
+training_tasks: true    # also execute the training segments (policy vs replayed actions; one more compile)
 curve_checkpoints: 6    # training checkpoints evaluated for the test-error curve (0: none)
 execution: null         # overrides of the training run's execution settings
 render:

@@ -18,6 +18,10 @@ def test_defaults_compose():
     assert cfg.character == "swimmer" and cfg.outer.use_gains is False and cfg.ablation_name == "no_gains"
     assert _cfg("ablation=no_noise").policy.hidden_noise == 0.0
     assert _cfg("ablation=no_joint").outer.joint is False
+    assert build_setup(_cfg("experiment=swimmer", "outer.fit_warmup=20"))[0].config.fit_warmup == 20
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        ev = compose(config_name="eval", overrides=["training_tasks=false", "reference_cache=null"])
+    assert ev.training_tasks is False and ev.reference_cache is None
 
 
 @pytest.mark.parametrize("override,message", [
@@ -35,6 +39,7 @@ def test_defaults_compose():
     ("policy_frame=wing", "policy_frame: must be 'goal' or 'body'"),
     ("outer.mirror=[w]", "mirror: unknown plane 'w'"),
     ("outer.policy_branch_steps=-1", "policy_branch_steps: must be an integer >= 0"),
+    ("outer.fit_warmup=0", "fit_warmup: must be null"),
     ("outer.mirror=[x]", "geom 'nose' has no mirror partner"),
 ])
 def test_bad_values_are_named(override, message):

@@ -56,6 +56,29 @@ def _plot(train_rows, curve, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
+def _training_tasks(setup, ecfg, state, success_radius: float) -> dict:
+    """The training segments executed by the policy and by replaying their own actions
+    (`evaluate.training_task_check`), summarised."""
+    from cio_jax import evaluate
+
+    check = evaluate.training_task_check(setup, ecfg, state)
+    horizon = setup.config.horizon
+    drift_steps = [k for k in (5, 10, 20, 40) if k <= horizon]
+    training_tasks = {
+        "n": int(check.policy_final_distance.shape[0]),
+        "trajectory_final_distance_median": float(np.median(check.trajectory_final_distance)),
+        "policy_final_distance_median": float(np.median(check.policy_final_distance)),
+        "replay_final_distance_median": float(np.median(check.replay_final_distance)),
+        "policy_success_rate": float(np.mean(check.policy_final_distance <= success_radius)),
+        "policy_drift_median": {str(k): float(np.median(check.policy_drift[:, k])) for k in drift_steps},
+        "replay_drift_median": {str(k): float(np.median(check.replay_drift[:, k])) for k in drift_steps},
+    }
+    print(f"[cio-eval] training tasks: final distance median {training_tasks['policy_final_distance_median']:.3f} m "
+          f"with the policy, {training_tasks['replay_final_distance_median']:.3f} m replaying the optimised "
+          f"actions, {training_tasks['trajectory_final_distance_median']:.3f} m for the trajectories", flush=True)
+    return training_tasks
+
+
 def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     configure_jax(cfg.x64, cfg.get("compilation_cache"))
     import jax
@@ -129,20 +152,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
                       "checkpoint": str(path)})
         print(f"[cio-eval] test error at outer iteration {m['iteration']}: {np.nanmean(e):.4f} rad", flush=True)
 
-    check = evaluate.training_task_check(setup, ecfg, state)
-    drift_steps = [k for k in (5, 10, 20, 40) if k <= horizon]
-    training_tasks = {
-        "n": int(check.policy_final_distance.shape[0]),
-        "trajectory_final_distance_median": float(np.median(check.trajectory_final_distance)),
-        "policy_final_distance_median": float(np.median(check.policy_final_distance)),
-        "replay_final_distance_median": float(np.median(check.replay_final_distance)),
-        "policy_success_rate": float(np.mean(check.policy_final_distance <= cfg.success_radius)),
-        "policy_drift_median": {str(k): float(np.median(check.policy_drift[:, k])) for k in drift_steps},
-        "replay_drift_median": {str(k): float(np.median(check.replay_drift[:, k])) for k in drift_steps},
-    }
-    print(f"[cio-eval] training tasks: final distance median {training_tasks['policy_final_distance_median']:.3f} m "
-          f"with the policy, {training_tasks['replay_final_distance_median']:.3f} m replaying the optimised "
-          f"actions, {training_tasks['trajectory_final_distance_median']:.3f} m for the trajectories", flush=True)
+    training_tasks = _training_tasks(setup, ecfg, state, cfg.success_radius) if cfg.training_tasks else None
 
     walker = ch.spec.goal_space == "horizontal"
     train_rows = []

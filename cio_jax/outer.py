@@ -27,7 +27,8 @@ instead of falling (README).
 `policy_branch_steps` = k > 0: once coupled, a branched segment starts where the policy gets
 in k steps from its parent's trajectory instead of on it (`policy_branches.py`, DAgger-style).
 
-Coupling starts after `warmup` outer steps (α = 0 before: plain CIO from the trivial
+Coupling starts after `warmup` outer steps (optionally ramped in over `alpha_ramp` steps;
+α = 0 before: plain CIO from the trivial
 initialisation, the paper's "optimal trajectories" to start from, with cio-optimize's
 physics continuation if `continuation_ramp` > 0); the normaliser of
 the network tracks the data until then and is frozen after. Everything that changes
@@ -61,6 +62,8 @@ class OuterConfig:
     to_iterations: int = 2  # LM iterations per outer step (METHOD: 1–10)
     warmup: int = 100  # outer steps of plain CIO before the coupling starts
     alpha: float = 10.0  # coupling weight α
+    alpha_ramp: int = 0  # k > 0: α grows geometrically from alpha_ramp_start·α to α over the first k coupled steps
+    alpha_ramp_start: float = 1e-2
     eta: float = 1e-2  # proximal weight η
     sensor_noise: float = 1e-2  # σ_ε
     lam: float = 1e2  # λ of the feedback gains
@@ -88,7 +91,9 @@ class OuterConfig:
                 raise ValueError(f"{name}: must be an integer >= 1, got {v!r}")
         if not 0 < self.continuation_start <= 1:
             raise ValueError(f"continuation_start: must be in (0, 1], got {self.continuation_start}")
-        for name in ("n_memory", "warmup", "continuation_ramp", "policy_branch_steps"):
+        if not 0 < self.alpha_ramp_start <= 1:
+            raise ValueError(f"alpha_ramp_start: must be in (0, 1], got {self.alpha_ramp_start}")
+        for name in ("n_memory", "warmup", "continuation_ramp", "policy_branch_steps", "alpha_ramp"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):
                 raise ValueError(f"{name}: must be an integer >= 0, got {v!r}")
@@ -205,7 +210,15 @@ def fit_start(config: OuterConfig) -> int:
 
 
 def coupling_weight(setup: Setup, iteration) -> jax.Array:
-    return jnp.where(_coupled(setup, iteration), setup.config.alpha, 0.0)
+    """α of outer step `iteration`: 0 in warm-up, then α — or with `alpha_ramp = k`
+    α · start^(1 − j/k) in coupled step j = 1 … k (geometric, like the physics continuation:
+    the young network first pulls the trajectories gently), α after."""
+    cfg = setup.config
+    alpha = jnp.asarray(cfg.alpha)
+    if cfg.alpha_ramp:
+        frac = jnp.clip((iteration - cfg.warmup + 1) / cfg.alpha_ramp, 0.0, 1.0)
+        alpha = alpha * jnp.asarray(cfg.alpha_ramp_start) ** (1.0 - frac)
+    return jnp.where(_coupled(setup, iteration), alpha, 0.0)
 
 
 def _optimise(setup: Setup, x, mu, params, lin):

@@ -23,6 +23,8 @@ outer:
   to_iterations: 2        # LM iterations per outer step (METHOD: 1-10)
   warmup: 150             # outer steps of plain CIO before the policy coupling starts
   alpha: 10.0             # α (paper)
+  alpha_ramp: 0           # k > 0: α ramps geometrically from alpha_ramp_start·α to α over the first k coupled steps
+  alpha_ramp_start: 0.01
   eta: 0.01               # η (paper)
   sensor_noise: 0.01      # σ_ε (paper)
   lam: 100.0              # λ (paper)

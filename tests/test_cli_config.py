@@ -40,6 +40,7 @@ def test_defaults_compose():
     ("outer.mirror=[w]", "mirror: unknown plane 'w'"),
     ("outer.policy_branch_steps=-1", "policy_branch_steps: must be an integer >= 0"),
     ("outer.fit_warmup=0", "fit_warmup: must be null"),
+    ("outer.alpha_ramp_start=2", "alpha_ramp_start: must be in (0, 1]"),
     ("outer.mirror=[x]", "geom 'nose' has no mirror partner"),
 ])
 def test_bad_values_are_named(override, message):

@@ -20,7 +20,7 @@ SEED = 3
 
 @pytest.fixture(scope="module")
 def setup(hopper):
-    cfg = outer.OuterConfig(horizon=T, n_memory=1, to_iterations=1, warmup=1,
+    cfg = outer.OuterConfig(horizon=T, n_memory=1, to_iterations=1, warmup=2, fit_warmup=1,
                             policy=policy.PolicyConfig(hidden=8, layers=2),
                             regression=regression.RegressionConfig(learning_rate=1e-3, batch_size=8, epochs=1))
     segs = segments.make_segments(hopper, jax.random.PRNGKey(0), 2, 1, T, distance=0.3)
@@ -51,10 +51,11 @@ def test_compiles_once(setup, uninterrupted):
 def test_metrics_and_warmup(uninterrupted):
     final, rows = uninterrupted
     assert int(final.iteration) == 3
-    assert [r["alpha"] for r in rows] == [0.0, 10.0, 10.0]  # warmup = 1 outer step
-    assert rows[0]["coupling_cost_mean"] == 0.0 and rows[1]["coupling_cost_mean"] > 0.0
+    assert [r["alpha"] for r in rows] == [0.0, 0.0, 10.0]  # warmup = 2 outer steps
+    assert rows[1]["coupling_cost_mean"] == 0.0 and rows[2]["coupling_cost_mean"] > 0.0
+    assert [r["fitted"] for r in rows] == [False, True, True] and rows[0]["regression_loss"] is None
     for r in rows:
-        assert all(np.isfinite(v) for v in r.values())
+        assert all(np.isfinite(v) for v in r.values() if v is not None)
     assert rows[-1]["gain_rms"] > 0.0
 
 
@@ -87,8 +88,9 @@ def test_branches_start_on_parent(setup, uninterrupted, hopper):
 
 
 def test_gains_every_reuses_between_recomputes(setup):
-    """gains_every = 2: the gains of step 0 are computed, step 1 keeps them exactly,
-    step 2 recomputes them (different trajectories, different gains)."""
+    """gains_every = 2, counted from the first fitted step (1): step 0 has none, the gains
+    of step 1 are computed, step 2 keeps them exactly, step 3 recomputes them (different
+    trajectories, different gains)."""
     import dataclasses
 
     base = setup["setup"]
@@ -97,12 +99,12 @@ def test_gains_every_reuses_between_recomputes(setup):
     step = outer.compiled_outer_step(s)
     st = setup["state0"]
     seen = []
-    for k in range(3):
+    for k in range(4):
         st, _ = step(st, outer.iteration_key(SEED, k))
         seen.append(np.asarray(st.gains))
-    assert np.any(seen[0] != 0.0)
-    np.testing.assert_array_equal(seen[1], seen[0])
-    assert np.max(np.abs(seen[2] - seen[1])) > 0.0
+    assert np.all(seen[0] == 0.0) and np.any(seen[1] != 0.0)
+    np.testing.assert_array_equal(seen[2], seen[1])
+    assert np.max(np.abs(seen[3] - seen[2])) > 0.0
     with pytest.raises(ValueError, match="gains_every"):
         dataclasses.replace(base.config, gains_every=0).validate()
 
@@ -131,34 +133,43 @@ def test_simultaneous_order_compiles_once_and_resumes(setup, tmp_path):
     for a, b in zip(jax.tree.leaves(final), jax.tree.leaves(resumed)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert len(traces) == 1
-    assert rows[1]["coupling_cost_mean"] > 0.0 and all(np.isfinite(v) for r in rows for v in r.values())
+    assert rows[2]["coupling_cost_mean"] > 0.0
+    assert all(np.isfinite(v) for r in rows for v in r.values() if v is not None)
     with pytest.raises(ValueError, match="order"):
         dataclasses.replace(base.config, order="random").validate()
 
 
-def test_fit_warmup_skips_the_early_fit(setup):
-    """fit_warmup = 1 with warmup = 3: steps 0 and 1 are CIO alone (policy, optimiser state
-    and gains exactly the initial ones, no regression loss), step 2 fits (the normaliser is
-    set from its data, gains non-zero), and the trajectories of a CIO-only step equal
-    those of the default's (its TO does not depend on the network while α = 0)."""
+
+def test_fit_warmup_skips_the_early_fit(setup, uninterrupted):
+    """fit_warmup = 1 with warmup = 2: step 0 is CIO alone — policy, optimiser state and
+    gains exactly the initial ones, no regression loss — and step 1 fits (the normaliser is
+    set from its data, gains non-zero); one compiled function serves both (test_compiles_once)."""
+    import dataclasses
+
+    st0 = setup["state0"]
+    after0 = training.train(setup["step"], st0, SEED, 1)
+    for a, b in zip(jax.tree.leaves((after0.policy, after0.opt_state, after0.gains)),
+                    jax.tree.leaves((st0.policy, st0.opt_state, st0.gains))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert np.any(np.asarray(after0.x.q) != np.asarray(st0.x.q))  # the TO did run
+    final, _ = uninterrupted
+    assert np.any(np.asarray(final.gains) != 0.0)
+    assert np.any(np.asarray(final.policy.norm.s_std) != 1.0)
+    assert outer.fit_start(setup["setup"].config) == 1
+    with pytest.raises(ValueError, match="fit_warmup"):
+        dataclasses.replace(setup["setup"].config, fit_warmup=0).validate()
+
+
+def test_alpha_ramp(setup):
+    """alpha_ramp = 2 from 1 %: α = 0 in warm-up (2 steps), 10 · 0.01^(1/2) = 1 in the first
+    coupled step, the full 10 from the second on (float rounding only)."""
     import dataclasses
 
     base = setup["setup"]
-    cfg = dataclasses.replace(base.config, warmup=3)
-    late = outer.make_setup(base.ch, dataclasses.replace(cfg, fit_warmup=1), base.segments)
-    st0 = setup["state0"]
-    rows = []
-    final = training.train(outer.compiled_outer_step(late), st0, SEED, 3, lambda st, row: rows.append((st, row)))
-    ref = training.train(setup["step"], st0, SEED, 1)  # the module's setup: α = 0 in step 0 too
-    for st, row in rows[:2]:
-        assert not row["fitted"] and row["regression_loss"] is None
-        for a, b in zip(jax.tree.leaves((st.policy, st.opt_state, st.gains)),
-                        jax.tree.leaves((st0.policy, st0.opt_state, st0.gains))):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    np.testing.assert_array_equal(np.asarray(rows[0][0].x.q), np.asarray(ref.x.q))
-    assert rows[2][1]["fitted"] and np.isfinite(rows[2][1]["regression_loss"])
-    assert np.any(np.asarray(final.gains) != 0.0)
-    assert np.any(np.asarray(final.policy.norm.s_std) != 1.0)
-    assert outer.fit_start(late.config) == 2
-    with pytest.raises(ValueError, match="fit_warmup"):
-        dataclasses.replace(cfg, fit_warmup=0).validate()
+    ramped = dataclasses.replace(base, config=dataclasses.replace(base.config, alpha_ramp=2, alpha_ramp_start=0.01))
+    got = [float(outer.coupling_weight(ramped, jnp.asarray(k))) for k in range(5)]
+    np.testing.assert_allclose(got, [0.0, 0.0, 1.0, 10.0, 10.0], rtol=1e-6)
+    assert float(outer.coupling_weight(base, jnp.asarray(2))) == 10.0  # no ramp: α at once
+    for bad, field in (({"alpha_ramp": -1}, "alpha_ramp"), ({"alpha_ramp_start": 0.0}, "alpha_ramp_start")):
+        with pytest.raises(ValueError, match=field):
+            dataclasses.replace(base.config, **bad).validate()

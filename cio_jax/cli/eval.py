@@ -142,6 +142,8 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     if reference_cached:
         print(f"[cio-eval] reference: loaded from the cache {cache}", flush=True)
     jpe = evaluate.joint_position_error(ch, ro.q[:n_ref], ref.q)
+    # the same error of a character that holds its start pose: the level a policy must beat
+    still = evaluate.joint_position_error(ch, np.repeat(np.asarray(first.q_init)[:, None], ref.q.shape[1], 1), ref.q)
 
     curve = []
     for path in _curve_checkpoints(ckpt, int(cfg.curve_checkpoints)):
@@ -168,6 +170,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
         "success_rate": float(np.mean(rm.success)), "fall_rate": float(np.mean(rm.fell)) if walker else None,
         "root_force_ratio": float(np.nanmean(rm.root_force_ratio)),
         "joint_position_error": {"mean": float(np.nanmean(jpe)), "std": float(np.nanstd(jpe)), "n": n_ref},
+        "joint_position_error_hold_still": {"mean": float(np.mean(still)), "std": float(np.std(still))},
         "step_ms": step_ms,
         "final_goal_distance": {"median": float(np.nanmedian(rm.final_goal_distance)),
                                 "max": float(np.nanmax(rm.final_goal_distance))},
@@ -191,7 +194,8 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
         video = render.save_video(frames, str(out_dir / f"rollouts.{cfg.render.format}"), fps=1.0 / ch.dt)
         print(f"[cio-eval] video: {video}", flush=True)
     print(f"[cio-eval] joint position error {result['joint_position_error']['mean']:.4f} ± "
-          f"{result['joint_position_error']['std']:.4f} rad; eval: {out_dir / 'eval.json'}", flush=True)
+          f"{result['joint_position_error']['std']:.4f} rad (holding the start pose: {np.mean(still):.4f}); "
+          f"eval: {out_dir / 'eval.json'}", flush=True)
     return result
 
 

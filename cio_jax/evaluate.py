@@ -168,9 +168,13 @@ def cached_reference_trajectories(cache_dir, ch: Character, cases: TestCases, ho
                                   ramp_iterations: int = 0) -> tuple[Trajectory, bool]:
     """`reference_trajectories` (no memory) through an on-disk cache of .npz files keyed by
     `reference_cache_key`: the evaluations of a sweep or of ablations share one set of test
-    cases, so their CIO references are solved once. (trajectories, loaded from the cache)."""
+    cases, so their CIO references are solved once. `cache_dir` None: no cache.
+    (trajectories, loaded from the cache)."""
     import pathlib
 
+    if not cache_dir:
+        return reference_trajectories(ch, cases, horizon, 0, iterations, weights, continuation_start,
+                                      ramp_iterations), False
     path = pathlib.Path(cache_dir).expanduser() / (
         reference_cache_key(ch, cases, horizon, iterations, weights, continuation_start, ramp_iterations) + ".npz")
     if path.is_file():

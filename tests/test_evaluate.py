@@ -83,3 +83,4 @@ def test_reference_cache_solves_once_per_case_set(swimmer, tmp_path, monkeypatch
     assert not evaluate.cached_reference_trajectories(tmp_path, swimmer, other, 5, 7)[1]
     assert not evaluate.cached_reference_trajectories(tmp_path, *args, CostWeights(torque=2.0))[1]
     assert len(calls) == 3 and len(list(tmp_path.glob("*.npz"))) == 3
+    assert not evaluate.cached_reference_trajectories(None, *args)[1] and len(calls) == 4  # no cache: solves

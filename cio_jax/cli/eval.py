@@ -130,13 +130,10 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     first = evaluate.TestCases(cases.q_init[:n_ref], cases.goals[:n_ref, :horizon], cases.headings[:n_ref, :horizon], switch)
     print(f"[cio-eval] reference: CIO of {n_ref} test starts to their first goal ({ref_iters} iterations)...", flush=True)
     t1 = time.perf_counter()
-    ref_args = (ch, first, horizon, ref_iters, setup.weights, setup.config.continuation_start,
-                setup.config.continuation_ramp)
     cache = cfg.get("reference_cache")
-    if cache:
-        ref, reference_cached = evaluate.cached_reference_trajectories(cache, *ref_args)
-    else:
-        ref, reference_cached = evaluate.reference_trajectories(*ref_args[:3], 0, *ref_args[3:]), False
+    ref, reference_cached = evaluate.cached_reference_trajectories(
+        cache, ch, first, horizon, ref_iters, setup.weights, setup.config.continuation_start,
+        setup.config.continuation_ramp)
     jax.block_until_ready(ref)
     reference_s = time.perf_counter() - t1
     if reference_cached:

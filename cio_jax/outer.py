@@ -9,7 +9,9 @@
     3. feedback gains a_s from the factor of the Hessian (`gains.py`), every `gains_every`
        steps (between, the last ones are reused: they cost as much as an LM iteration)
     4. one regression pass over all (s + ε, a + a_s ε) with ε frozen (`regression.py`),
-       and over their mirrored copies when `mirror` names planes (`symmetry.py`)
+       and over their mirrored copies when `mirror` names planes (`symmetry.py`); with
+       `goal_tangents = σ_g` > 0 also over every task moved to a random goal g + δ,
+       δ ~ N(0, σ_g²), to first order (`goal_tangents.py`, from the gains' factor of JᵀJ)
 
 3 and 4 (the "fit") run in every step, or with `fit_warmup = k` only from k steps before
 the coupling starts: the earlier warm-up steps are CIO alone (a `lax.cond`, so they skip
@@ -46,7 +48,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from cio_jax import coupling, execute, gains as gains_lib, observation, policy as policy_lib, policy_branches
+from cio_jax import coupling, execute, gains as gains_lib, goal_tangents, observation, policy as policy_lib
+from cio_jax import policy_branches
 from cio_jax import problem as problem_lib
 from cio_jax import regression, segments as segments_lib, solver, symmetry, trajectory
 from cio_jax.character import Character
@@ -75,6 +78,8 @@ class OuterConfig:
     mirror: tuple[str, ...] = ()  # planes of the character's mirror symmetry: the regression also
     #                               learns every mirrored sample (symmetry.py); () = none
     fit_warmup: int | None = None  # gains + regression only in the last k warm-up steps (None: all)
+    goal_tangents: float = 0.0  # σ_g > 0 (m): the regression also learns each task moved to a goal
+    #                             offset δ ~ N(0, σ_g²) to first order (goal_tangents.py); 0 = off
     mu0: float = 1e-2
     continuation_start: float = 1.0  # physics scale at LM iteration 0 (cio-optimize's continuation)
     continuation_ramp: int = 0  # LM iterations (outer steps × to_iterations) to reach scale 1
@@ -97,7 +102,7 @@ class OuterConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):
                 raise ValueError(f"{name}: must be an integer >= 0, got {v!r}")
-        for name in ("alpha", "eta", "sensor_noise"):
+        for name in ("alpha", "eta", "sensor_noise", "goal_tangents"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
         if not self.lam > 0:
@@ -245,17 +250,26 @@ def _optimise(setup: Setup, x, mu, params, lin):
     return jax.vmap(one, in_axes=(0, 0, PARAM_AXES, 0))(x, mu, params, lin)  # lin None: an empty pytree
 
 
-def _gains(setup: Setup, state: TrainState, x, params, lin):
-    """a_s [N, T, da, ds] at x (every `gains_every` steps; the previous ones otherwise)."""
+def _factors(setup: Setup, x, params, lin):
+    """Cholesky factors of every task's JᵀJ at x (`lin`: the linearisations at x, or None)."""
+    prob = setup.problem
+    return jax.vmap(lambda xi, p, li: solver.hessian_factor(prob, xi, p, lin=li),
+                    in_axes=(0, PARAM_AXES, 0))(x, params, lin)
+
+
+def _gains(setup: Setup, state: TrainState, x, params, lin, factors=None):
+    """a_s [N, T, da, ds] at x (every `gains_every` steps; the previous ones otherwise);
+    `factors` (from `_factors`) when already computed."""
     cfg, ch, prob = setup.config, setup.ch, setup.problem
     if not cfg.use_gains:
         return jnp.zeros_like(state.gains)
 
-    def task_gains(xi, p, li):
-        factor = solver.hessian_factor(prob, xi, p, lin=li)
+    def task_gains(xi, p, li, factor):
+        if factor is None:
+            factor = solver.hessian_factor(prob, xi, p, lin=li)
         return gains_lib.feedback_gains(prob, ch, xi, p, factor, cfg.lam)
 
-    compute = lambda: jax.vmap(task_gains, in_axes=(0, PARAM_AXES, 0))(x, params, lin)
+    compute = lambda: jax.vmap(task_gains, in_axes=(0, PARAM_AXES, 0, 0))(x, params, lin, factors)
     if cfg.gains_every == 1:
         return compute()
     # a real branch (the predicate is one scalar): the skipped steps cost nothing
@@ -268,16 +282,32 @@ def _samples(setup: Setup, x, params) -> regression.Samples:
     return regression.Samples(s.reshape(-1, s.shape[-1]), a.reshape(-1, a.shape[-1]))
 
 
-def _regress(setup: Setup, state: TrainState, clean: regression.Samples, params, gains, key) -> regression.PassResult:
-    """One regression pass on the noisy samples of `clean` and their mirrored copies."""
+def _goal_tangent_samples(setup: Setup, x, params, factors, key) -> regression.Samples:
+    """Clean samples [N·T] of every task moved to a random nearby goal (goal_tangents.py)."""
+    delta = goal_tangents.goal_offsets(setup.ch, key, x.q.shape[0], setup.config.goal_tangents, x.q.dtype)
+    moved = lambda xi, p, f, d: goal_tangents.moved_task(setup.problem, xi, p, f, d)
+    x_moved, p_moved = jax.vmap(moved, in_axes=(0, PARAM_AXES, 0, 0), out_axes=(0, PARAM_AXES))(
+        x, params, factors, delta)
+    return _samples(setup, x_moved, p_moved)
+
+
+def _regress(setup: Setup, state: TrainState, clean: regression.Samples, params, gains, key,
+             extra: regression.Samples | None = None) -> regression.PassResult:
+    """One regression pass on the noisy samples of `clean` (and of `extra`, samples of the
+    same tasks with the same ε and gains: the goal tangents) and their mirrored copies."""
     cfg = setup.config
     s, a = clean
+    noise = params.noise.reshape(s.shape)
+    gains = gains.reshape(-1, *gains.shape[-2:])
+    if extra is not None:
+        s, a = jnp.concatenate([s, extra.inputs]), jnp.concatenate([a, extra.targets])
+        noise, gains = jnp.concatenate([noise, noise]), jnp.concatenate([gains, gains])
     track = state.iteration < jnp.maximum(cfg.warmup, 1)
     fresh = policy_lib.normalizer(*symmetry.augment(setup.mirrors, s, a), cfg.policy.std_floor,
                                   state.policy.norm.a_mean.dtype)
     norm = jax.tree.map(lambda f, o: jnp.where(track, f, o), fresh, state.policy.norm)
     pol = policy_lib.Policy(net=state.policy.net, norm=norm)
-    noisy = regression.noisy_samples(s, a, params.noise.reshape(s.shape), gains.reshape(-1, *gains.shape[-2:]))
+    noisy = regression.noisy_samples(s, a, noise, gains)
     samples = regression.Samples(*symmetry.augment(setup.mirrors, noisy.inputs, noisy.targets))
     return regression.regression_pass(cfg.policy, cfg.regression, pol, state.opt_state, samples, key,
                                       cfg.alpha, cfg.eta)
@@ -289,8 +319,14 @@ def _fit(setup: Setup, state: TrainState, x, params, lin, key):
     clean = _samples(setup, x, params)
 
     def run():
-        gains = _gains(setup, state, x, params, lin)
-        return gains, _regress(setup, state, clean, params, gains, key)
+        if not setup.config.goal_tangents:
+            gains = _gains(setup, state, x, params, lin)
+            return gains, _regress(setup, state, clean, params, gains, key)
+        k_reg, k_goal = jax.random.split(key)
+        factors = _factors(setup, x, params, lin)
+        gains = _gains(setup, state, x, params, lin, factors)
+        extra = _goal_tangent_samples(setup, x, params, factors, k_goal)
+        return gains, _regress(setup, state, clean, params, gains, k_reg, extra)
 
     if setup.config.fit_warmup is None:
         return (*run(), clean, jnp.asarray(True))

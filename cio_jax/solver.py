@@ -164,6 +164,21 @@ def retract_all(problem: BandedLeastSquares, x, delta):
     return jax.vmap(problem.retract)(x, delta)
 
 
+def gradient_derivative(problem: BandedLeastSquares, x, params_of: Callable[[Any], Params], theta,
+                        theta_dot) -> jax.Array:
+    """∂_θ(Jᵀr) θ̇ [S, n]: how the gradient at x moves when the parameters `params_of(θ)`
+    move along θ̇ — exact (forward mode over the reverse-mode gradient), the J̇ᵀr part
+    included. At a minimiser x*(θ), implicit differentiation of Jᵀr = 0 gives
+    dx*/dθ · θ̇ = −H⁻¹ of it (H the Hessian; `goal_tangents.py` uses JᵀJ)."""
+    dtype = jax.tree.leaves(x)[0].dtype
+    zero = jnp.zeros((problem.n_steps, problem.tangent_size), dtype)
+
+    def gradient(th):
+        return jax.grad(lambda d: cost(problem, retract_all(problem, x, d), params_of(th)))(zero)
+
+    return jax.jvp(gradient, (theta,), (theta_dot,))[1]
+
+
 def init(problem: BandedLeastSquares, x, params, mu: float = 1e-2) -> SolverState:
     c = cost(problem, x, params)
     return SolverState(x=x, cost=c, mu=jnp.asarray(mu, c.dtype), gradient_norm=jnp.inf * c,

@@ -36,6 +36,8 @@ outer:
                           #   its parent's trajectory (DAgger-style, README); 0 = on the trajectory
   fit_warmup: null        # k: gains + regression only in the last k warm-up steps (earlier: CIO alone,
                           #   about half the step time); null = in every step
+  goal_tangents: 0.0      # σ_g > 0 (m): the regression also learns every task moved to a random goal
+                          #   offset δ ~ N(0, σ_g²), to first order by implicit differentiation (ours, README)
   mirror: []              # mirror planes of the character ([y] biped, [y, z] swimmer): the regression
                           #   also learns every sample's mirrored copies (symmetry.py)
   n_memory: 4             # recurrent memory units r

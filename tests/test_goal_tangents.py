@@ -1,0 +1,115 @@
+"""Goal tangents (goal_tangents.py) on the tiny hopper (T = 4, S = 5, n = 14: 70 tangent
+coordinates), plain CIO.
+
+Oracles:
+  * `solver.gradient_derivative` against central finite differences of the solver's own
+    gradient Jᵀr (`solver.linearize`) at goals g ± hδ;
+  * the implicit-differentiation identity: with the exact Hessian ∇²C (dense, from
+    `jax.hessian` in the tangent space, put into the banded factor the solver uses),
+    the step d = `goal_step` keeps the gradient stationary to first order,
+    ∇C(X ⊕ h d, g + hδ) − ∇C(X, g) = O(h²), at any X (no converged solve needed).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cio_jax import banded, goal_tangents, problem, solver, tasks
+from cio_jax.costs import CostParams, CostWeights
+
+T = 4
+
+
+@pytest.fixture(scope="module")
+def setup(hopper):
+    ch = hopper
+    prob = problem.make_problem(ch, T)
+    tk = tasks.sample_tasks(ch, jax.random.PRNGKey(0), 1, distance=0.3)
+    params = CostParams(jax.tree.map(lambda a: a[0], tk), CostWeights(), jnp.asarray(1.0))
+    x0 = jax.tree.map(lambda a: a[0], problem.initial_trajectories(ch, tk, T))
+    # a few LM iterations: a generic point off the standing start (contacts loaded)
+    state = solver.init(prob, x0, params)
+    step = jax.jit(lambda s: solver.iterate(prob, s, params))
+    for _ in range(3):
+        state = step(state)
+    S, n = prob.n_steps, prob.tangent_size
+    x = state.x
+    at_goal = lambda g: goal_tangents.with_goal(params, g)  # noqa: E731
+    # the cost in the chart of x: C(x ⊕ d; g), d [S, n]
+    chart_cost = lambda d, g: solver.cost(prob, solver.retract_all(prob, x, d), at_goal(g))  # noqa: E731
+    return dict(
+        ch=ch, prob=prob, params=params, x=x, S=S, n=n,
+        gradient=jax.jit(lambda g: solver.linearize(prob, x, at_goal(g)).gradient),
+        chart_gradient=jax.jit(jax.grad(chart_cost)),
+        chart_hessian=jax.jit(jax.hessian(chart_cost)),
+        rhs=jax.jit(lambda g, delta: solver.gradient_derivative(prob, x, at_goal, g, delta)),
+        gn_step=jax.jit(lambda delta: goal_tangents.goal_step(prob, x, params, solver.hessian_factor(prob, x, params),
+                                                              delta)),
+        jtj=jax.jit(lambda: banded.to_dense(solver.linearize(prob, x, params).hessian)),
+    )
+
+
+def _rel(a, b):
+    return float(np.linalg.norm(np.asarray(a) - np.asarray(b)) / np.linalg.norm(np.asarray(b)))
+
+
+def test_goal_offsets_are_horizontal_for_walkers(hopper):
+    d = goal_tangents.goal_offsets(hopper, jax.random.PRNGKey(3), 500, 0.2, jnp.float64)
+    assert d.shape == (500, 3)
+    np.testing.assert_array_equal(np.asarray(d[:, 2]), 0.0)
+    # σ as asked: the sample std of 1000 normal draws is within 10 % (≈ 4.5 σ of its spread)
+    assert abs(float(np.std(np.asarray(d[:, :2]))) - 0.2) < 0.02
+
+
+def test_with_goal_reaches_the_cost_params_inside_coupling_params(setup):
+    from cio_jax import coupling
+
+    p = setup["params"]
+    wrapped = coupling.CouplingParams(cost=p, ptask=None, policy=None, noise=None, gains=None,
+                                      reference=None, alpha=None, eta=None)
+    g = jnp.asarray([1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(np.asarray(goal_tangents.goal_of(goal_tangents.with_goal(wrapped, g))), g)
+    np.testing.assert_array_equal(np.asarray(goal_tangents.with_goal(p, g).task.goal), g)
+
+
+def test_gradient_derivative_matches_finite_differences(setup):
+    # Central FD with h = 1e-5 m in float64: truncation O(h²) ~ 1e-10 and rounding
+    # ~1e-16/h relative to the gradient; 1e-6 relative leaves both far behind.
+    g = setup["params"].task.goal
+    delta = jnp.asarray([0.6, -0.8, 0.0])
+    got = setup["rhs"](g, delta)
+    h = 1e-5
+    fd = (setup["gradient"](g + h * delta) - setup["gradient"](g - h * delta)) / (2 * h)
+    assert float(jnp.linalg.norm(fd)) > 1e-3  # the goal does move the gradient
+    assert _rel(got, fd) < 1e-6
+
+
+def test_goal_step_keeps_the_gradient_stationary_to_first_order(setup):
+    # In the chart of x, G(d, g) = ∇_d C(x ⊕ d; g). With the exact Hessian H = ∂_d G (dense;
+    # it need not be positive definite away from a minimiser), d = −H⁻¹ ∂_g G δ makes
+    # G(h d, g + hδ) − G(0, g) O(h²): its size relative to the first-order change it
+    # cancels, ‖h ∂_g G δ‖, falls ~linearly with h. Asserted: < 1e-2 at h = 1e-4 and a 5×
+    # drop from h = 1e-3. (In one chart: the solver's gradient at x ⊕ hd lives in that
+    # point's own chart, which differs from x's at first order wherever ∇C ≠ 0.)
+    # `goal_step` is the same formula with the solver's Gauss–Newton factor: it equals the
+    # dense −(JᵀJ + 1e-8 I)⁻¹ ∂_g G δ to 1e-8 (rounding of the banded solves).
+    S, n = setup["S"], setup["n"]
+    g = setup["params"].task.goal
+    delta = jnp.asarray([0.6, -0.8, 0.0])
+    zero = jnp.zeros((S, n))
+    hess = np.asarray(setup["chart_hessian"](zero, g)).reshape(S * n, S * n)
+    rhs = np.asarray(setup["rhs"](g, delta)).reshape(-1)
+    d = -np.linalg.solve(0.5 * (hess + hess.T), rhs).reshape(S, n)
+    g0 = setup["chart_gradient"](zero, g)
+
+    def miss(h):
+        moved = setup["chart_gradient"](jnp.asarray(h * d), g + h * delta)
+        return float(jnp.linalg.norm(moved - g0) / (h * np.linalg.norm(rhs)))
+
+    m3, m4 = miss(1e-3), miss(1e-4)
+    assert m4 < 1e-2 and m4 < m3 / 5, (m3, m4)
+
+    jtj = np.asarray(setup["jtj"]()) + 1e-8 * np.eye(S * n)
+    dense_gn = -np.linalg.solve(jtj, rhs).reshape(S, n)
+    assert _rel(setup["gn_step"](delta), dense_gn) < 1e-8

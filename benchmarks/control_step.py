@@ -35,16 +35,12 @@ def main():
     configure_jax(True, None)
     import jax
     import numpy as np
-    from omegaconf import OmegaConf
 
-    from cio_jax import checkpoint as checkpoint_lib, evaluate, execute, outer
-    from cio_jax.cli.train import build_setup
+    from cio_jax import evaluate, execute
+    from cio_jax.cli.train import load_run
 
-    _, meta = checkpoint_lib.load(args.checkpoint)
-    cfg = OmegaConf.create(meta["config"])
-    setup, ecfg0 = build_setup(cfg)
+    cfg, setup, ecfg0, state, _ = load_run(args.checkpoint)
     ch, ocfg = setup.ch, setup.config
-    state, _ = checkpoint_lib.load_like(args.checkpoint, outer.init_state(setup, jax.random.PRNGKey(0)))
     h = ocfg.horizon
     cases = evaluate.make_test_cases(ch, jax.random.fold_in(jax.random.PRNGKey(args.seed), 7919), 1,
                                      2 * h + h // 2, h, cfg.distance, cfg.max_heading_offset_deg)

@@ -21,7 +21,6 @@ Shapes: S = T + 1 steps, n tangent size; δ [3] per task (vmap for a batch).
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 
 from cio_jax import banded, solver
 from cio_jax.character import Character

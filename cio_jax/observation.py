@@ -33,6 +33,9 @@ from cio_jax import configuration
 from cio_jax.character import Character
 
 
+GOAL_OFFSET = slice(0, 3)  # the entries Gᵀ(p − g) of s: where the root is relative to the goal
+
+
 class Sizes(NamedTuple):
     state: int  # ds
     action: int  # da

@@ -19,7 +19,7 @@ import pathlib
 import time
 
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from cio_jax import checkpoint as checkpoint_lib
 from cio_jax.cli.common import configure_jax, hydra_entry, require, write_json
@@ -83,21 +83,16 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     configure_jax(cfg.x64, cfg.get("compilation_cache"))
     import jax
 
-    from cio_jax import evaluate, execute, outer, render
-    from cio_jax.cli.train import build_setup
+    from cio_jax import evaluate, render
+    from cio_jax.cli.train import load_run
 
     require(cfg.checkpoint is not None, "checkpoint=<path to checkpoint.pkl> is required")
     ckpt = pathlib.Path(str(cfg.checkpoint)).expanduser()
     require(ckpt.is_file(), f"checkpoint: no file {str(ckpt)!r}")
     require(isinstance(cfg.n_rollouts, int) and cfg.n_rollouts >= 1, f"n_rollouts must be an integer >= 1, got {cfg.n_rollouts!r}")
-    _, meta = checkpoint_lib.load(ckpt)
-    train_cfg = OmegaConf.create(meta["config"])
-    if cfg.execution is not None:
-        train_cfg.execution = OmegaConf.merge(train_cfg.execution, cfg.execution)
-    setup, ecfg = build_setup(train_cfg)
+    train_cfg, setup, ecfg, state, meta = load_run(ckpt, cfg.execution)
     ch, ocfg = setup.ch, setup.config
-    template = outer.init_state(setup, jax.random.PRNGKey(0))
-    state, meta = checkpoint_lib.load_like(ckpt, template)
+    template = state
     horizon = ocfg.horizon
     steps = int(cfg.steps) if cfg.steps is not None else 2 * horizon + horizon // 2
     switch = int(cfg.switch_step) if cfg.switch_step is not None else horizon

@@ -56,6 +56,23 @@ def build_setup(cfg: DictConfig):
     return setup, ecfg
 
 
+
+def load_run(checkpoint, execution: dict | None = None):
+    """(training config, setup, execution config, TrainState, checkpoint meta) of a saved
+    run: the setup rebuilt from the config stored in the checkpoint; `execution`
+    overrides its execution settings."""
+    import jax
+
+    from cio_jax import checkpoint as checkpoint_lib, outer
+
+    _, meta = checkpoint_lib.load(checkpoint)
+    cfg = OmegaConf.create(meta["config"])
+    if execution is not None:
+        cfg.execution = OmegaConf.merge(cfg.execution, execution)
+    setup, ecfg = build_setup(cfg)
+    state, meta = checkpoint_lib.load_like(checkpoint, outer.init_state(setup, jax.random.PRNGKey(0)))
+    return cfg, setup, ecfg, state, meta
+
 def _plot(rows, path: pathlib.Path) -> None:
     import matplotlib
 

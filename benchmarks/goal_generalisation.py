@@ -1,0 +1,112 @@
+"""How far from its training goals does a trained policy still reach its goal?
+
+From the reference pose at rest (like a trial; optionally with cio-eval's joint noise),
+the policy alone drives the character for one horizon T toward goals at an angle
+`--offsets` (degrees) from its own trials' goal directions (each trial goal rotated about
+a random axis perpendicular to it, same distance), and toward uniformly random goals.
+Reported per offset: the median final distance to the goal and the fraction within
+`--radius` m. Offset 0 is the trials' own goals; a policy that generalises degrades
+slowly with the offset, one that memorised its trials falls to the random-goal level
+within a few degrees. Prints one line per row and writes JSON.
+
+    python benchmarks/goal_generalisation.py runs/train_swimmer_w500/checkpoint.pkl
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+
+
+def rotated(directions, angle, rng):
+    """Each row of `directions` [K, 3] turned by `angle` about a random perpendicular axis
+    (horizontal goals stay horizontal: the axis is then z)."""
+    import numpy as np
+
+    out = []
+    for v in directions:
+        if abs(v[2]) < 1e-12:
+            axis_dir = np.cross([0.0, 0.0, 1.0], v)
+            axis_dir *= rng.choice([-1.0, 1.0])
+        else:
+            axis_dir = rng.standard_normal(3)
+            axis_dir -= axis_dir.dot(v) / v.dot(v) * v
+        axis_dir /= np.linalg.norm(axis_dir)
+        out.append(np.cos(angle) * v + np.sin(angle) * np.linalg.norm(v) * axis_dir)
+    return np.array(out)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("checkpoint")
+    ap.add_argument("--offsets", type=float, nargs="+", default=[0, 10, 20, 40, 90])
+    ap.add_argument("--repeats", type=int, default=4, help="random rotation axes per trial goal and offset")
+    ap.add_argument("--random-goals", type=int, default=64)
+    ap.add_argument("--joint-noise", type=float, nargs="+", default=[0.0, 0.02])
+    ap.add_argument("--radius", type=float, default=0.2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=None, help="JSON path (default: next to the checkpoint)")
+    args = ap.parse_args()
+
+    from cio_jax.cli.common import configure_jax
+
+    configure_jax(True, "~/.cache/cio_jax/jit")
+    import jax.numpy as jnp
+    import numpy as np
+
+    from cio_jax import evaluate, segments
+    from cio_jax.cli.train import load_run
+
+    cfg, setup, ecfg, state, _ = load_run(args.checkpoint)
+    ch, ocfg = setup.ch, setup.config
+    horizontal = ch.spec.goal_space == "horizontal"
+    T = ocfg.horizon
+    q0 = np.asarray(ch.reference_qpos)
+    start = evaluate._root_positions(ch, q0[None, None])[0, 0]
+    # the trials: the root segments (they start from the reference pose); goal = start + offset
+    trial = segments.root_trials(setup.segments)
+    trial_dirs = np.asarray(setup.segments.offset)[trial]
+    rng = np.random.default_rng(args.seed)
+    rollout = evaluate.rollout_function(ch, ocfg.policy, ecfg, ocfg.n_memory)
+    free = int(ch.mj_model.jnt_qposadr[ch.mj_model.dof_jntid[ch.root_dofs[0]]])
+    joints = np.setdiff1d(np.arange(ch.nq), np.arange(free, free + 7))
+    axes = 2 if horizontal else 3
+
+    def final_distance(offsets, noise):
+        n = len(offsets)
+        q = np.tile(q0, (n, 1))
+        q[:, joints] += noise * rng.standard_normal((n, joints.size))
+        goal = start + offsets
+        heading = np.arctan2(offsets[:, 1], offsets[:, 0]) if horizontal else np.zeros(n)
+        ro = rollout(state.policy, setup.weights, jnp.asarray(q), jnp.asarray(np.repeat(goal[:, None], T, 1)),
+                     jnp.asarray(np.repeat(heading[:, None], T, 1)))
+        root = evaluate._root_positions(ch, np.asarray(ro.q))[:, -1]
+        return np.linalg.norm(root[:, :axes] - goal[:, :axes], axis=1)
+
+    rows = []
+    for noise in args.joint_noise:
+        for deg in args.offsets:
+            d = final_distance(rotated(np.tile(trial_dirs, (args.repeats, 1)), np.deg2rad(deg), rng), noise)
+            rows.append({"joint_noise": noise, "offset_deg": deg, "n": int(d.size),
+                         "final_distance_median": float(np.median(d)), "success_rate": float(np.mean(d <= args.radius))})
+            print(f"joint noise {noise:.2f} rad, {deg:5.1f}° from a trial goal: final distance median "
+                  f"{rows[-1]['final_distance_median']:.3f} m, within {args.radius} m {rows[-1]['success_rate']:.2f}",
+                  flush=True)
+    v = rng.standard_normal((args.random_goals, 3))
+    if horizontal:
+        v[:, 2] = 0.0
+    v *= cfg.distance / np.linalg.norm(v, axis=1, keepdims=True)
+    d = final_distance(v, 0.0)
+    random_row = {"n": int(d.size), "final_distance_median": float(np.median(d)),
+                  "success_rate": float(np.mean(d <= args.radius))}
+    print(f"random goals: final distance median {random_row['final_distance_median']:.3f} m, within "
+          f"{args.radius} m {random_row['success_rate']:.2f}", flush=True)
+    out = pathlib.Path(args.out) if args.out else pathlib.Path(args.checkpoint).parent / "goal_generalisation.json"
+    out.write_text(json.dumps({"checkpoint": args.checkpoint, "n_trials": int(len(trial)), "horizon": T,
+                               "radius": args.radius, "offsets": rows, "random_goals": random_row}, indent=1))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -113,3 +113,42 @@ def test_goal_step_keeps_the_gradient_stationary_to_first_order(setup):
     jtj = np.asarray(setup["jtj"]()) + 1e-8 * np.eye(S * n)
     dense_gn = -np.linalg.solve(jtj, rhs).reshape(S, n)
     assert _rel(setup["gn_step"](delta), dense_gn) < 1e-8
+
+
+@pytest.mark.slow  # compiles the tangents through the joint method's augmented problem (minutes)
+def test_outer_goal_tangent_samples_are_each_task_moved_alone(hopper):
+    # The batched samples the outer step adds to the regression (outer._goal_tangent_samples)
+    # against each task moved on its own (goal_tangents.moved_task with that task's δ,
+    # then coupling.state_action): the same float64 arithmetic up to vmap's batching
+    # (~1e-15), amplified by the solve with JᵀJ + 1e-8 I (condition ~1e8 on these rest
+    # trajectories; measured 7e-11 on s and 3.5e-9 on a): asserted to 1e-7 relative; and
+    # they differ from the unmoved samples.
+    from cio_jax import coupling, outer, policy, regression, segments
+
+    cfg = outer.OuterConfig(horizon=5, n_memory=1, to_iterations=1, warmup=2, goal_tangents=0.1,
+                            policy=policy.PolicyConfig(hidden=8, layers=2),
+                            regression=regression.RegressionConfig(batch_size=8, epochs=1))
+    segs = segments.make_segments(hopper, jax.random.PRNGKey(0), 2, 1, 5, distance=0.3)
+    s = outer.make_setup(hopper, cfg, segs)
+    state = outer.init_state(s, jax.random.PRNGKey(1))
+    params = outer.task_params(s, state, jax.random.PRNGKey(2), 10.0)
+    key = jax.random.PRNGKey(4)
+    factors = jax.jit(lambda x, p: outer._factors(s, x, p, None))(state.x, params)
+    got = jax.jit(lambda x, p, f: outer._goal_tangent_samples(s, x, p, f, key))(state.x, params, factors)
+    n = state.mu.shape[0]
+    delta = goal_tangents.goal_offsets(hopper, key, n, 0.1, jnp.float64)
+    axes = outer.PARAM_AXES
+    def take(tree, i):  # task i of a PARAM_AXES-batched pytree (axes is a prefix of it)
+        return jax.tree.map(lambda ax, sub: sub if ax is None else jax.tree.map(lambda a: a[i], sub),
+                            axes, tree, is_leaf=lambda a: a is None)
+
+    one = jax.jit(lambda x, p, f, d: coupling.state_action(
+        hopper, *goal_tangents.moved_task(s.problem, x, p, f, d)))
+    clean = outer._samples(s, state.x, params)
+    for i in range(n):
+        x_i = jax.tree.map(lambda a: a[i], state.x)
+        f_i = jax.tree.map(lambda a: a[i], factors)
+        s_i, a_i = one(x_i, take(params, i), f_i, delta[i])
+        rows = slice(i * 5, (i + 1) * 5)
+        assert _rel(got.inputs[rows], s_i) < 1e-7 and _rel(got.targets[rows], a_i) < 1e-7
+        assert _rel(got.targets[rows], clean.targets[rows]) > 1e-6

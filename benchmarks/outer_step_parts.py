@@ -48,7 +48,7 @@ def main():
     parts = {
         "outer_step": (lambda st, p, k: outer.outer_step(setup, st, k), ()),
         "to_iterations": (lambda st, p, k: outer._optimise(setup, st.x, st.mu, p, None), ()),
-        "gains": (lambda st, p, k: outer._gains(setup, st, st.x, p, None), ()),
+        "gains": (lambda st, p, k: outer._gains(setup, st, st.x, p, lambda: outer._factors(setup, st.x, p, None)), ()),
         "regression": (lambda st, p, k: outer._regress(setup, st, outer._samples(setup, st.x, p), p, st.gains, k), ()),
     }
     rows = {}

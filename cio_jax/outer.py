@@ -257,19 +257,15 @@ def _factors(setup: Setup, x, params, lin):
                     in_axes=(0, PARAM_AXES, 0))(x, params, lin)
 
 
-def _gains(setup: Setup, state: TrainState, x, params, lin, factors=None):
+def _gains(setup: Setup, state: TrainState, x, params, factors):
     """a_s [N, T, da, ds] at x (every `gains_every` steps; the previous ones otherwise);
-    `factors` (from `_factors`) when already computed."""
+    `factors()` gives the `_factors` at x (called only in the steps that compute gains)."""
     cfg, ch, prob = setup.config, setup.ch, setup.problem
     if not cfg.use_gains:
         return jnp.zeros_like(state.gains)
 
-    def task_gains(xi, p, li, factor):
-        if factor is None:
-            factor = solver.hessian_factor(prob, xi, p, lin=li)
-        return gains_lib.feedback_gains(prob, ch, xi, p, factor, cfg.lam)
-
-    compute = lambda: jax.vmap(task_gains, in_axes=(0, PARAM_AXES, 0, 0))(x, params, lin, factors)
+    task_gains = lambda xi, p, f: gains_lib.feedback_gains(prob, ch, xi, p, f, cfg.lam)  # noqa: E731
+    compute = lambda: jax.vmap(task_gains, in_axes=(0, PARAM_AXES, 0))(x, params, factors())
     if cfg.gains_every == 1:
         return compute()
     # a real branch (the predicate is one scalar): the skipped steps cost nothing
@@ -320,11 +316,11 @@ def _fit(setup: Setup, state: TrainState, x, params, lin, key):
 
     def run():
         if not setup.config.goal_tangents:
-            gains = _gains(setup, state, x, params, lin)
+            gains = _gains(setup, state, x, params, lambda: _factors(setup, x, params, lin))
             return gains, _regress(setup, state, clean, params, gains, key)
         k_reg, k_goal = jax.random.split(key)
         factors = _factors(setup, x, params, lin)
-        gains = _gains(setup, state, x, params, lin, factors)
+        gains = _gains(setup, state, x, params, lambda: factors)
         extra = _goal_tangent_samples(setup, x, params, factors, k_goal)
         return gains, _regress(setup, state, clean, params, gains, k_reg, extra)
 

@@ -315,6 +315,17 @@ def add_diagonal(a: BandedMatrix, mu) -> BandedMatrix:
 
 
 @jax.jit
+def reverse(a: BandedMatrix) -> BandedMatrix:
+    """`A` with its block order reversed, `A'[i, j] = A[K-1-i, K-1-j]`: its Cholesky factor
+    `L'` factors every *trailing* principal submatrix of `A` (rows/columns `k … K-1` of
+    `A` are the leading `K-k` of `A'`), which feedback gains with a fixed past need."""
+    blocks = _mask(a.blocks)
+    # A'[k, k-d] = A[K-1-k+d, K-1-k]ᵀ = blocks[K-1-k+d, d]ᵀ (zero for d > k)
+    out = [_shift_down(jnp.swapaxes(blocks[::-1, d], -1, -2), d) for d in range(blocks.shape[1])]
+    return BandedMatrix(jnp.stack(out, axis=1))
+
+
+@jax.jit
 def inverse_band(l: BandedCholesky) -> BandedMatrix:
     r"""The band of `Z = A⁻¹` (blocks `Z[k, k-d]`, `d ≤ b`) from the factor `L` of `A`.
 

@@ -219,14 +219,19 @@ def step_time_ms(ch, pconfig, econfig, weights, pol, q0, goal, heading, n_memory
 class TrainingTaskCheck(NamedTuple):
     """The training segments' own starts and goals, executed two ways for T steps:
     `policy` (the policy alone, as in the test rollouts) and `replay` (the optimised
-    trajectory's own actions fed to the same T = 1 execution). Distances in m (horizontal
-    for walkers); drift = root distance from the optimised trajectory X̄ at every step."""
+    trajectory's own actions fed to the same T = 1 execution) and `feedback` (that replay
+    in closed loop through the stored feedback gains: ā + a_s (s − s̄)). Distances in m
+    (horizontal for walkers); drift = root distance from the optimised trajectory X̄ at
+    every step; min height = lowest root height / standing (walkers; NaN for swimmers)."""
 
     trajectory_final_distance: np.ndarray  # [N] X̄ at its last step
     policy_final_distance: np.ndarray  # [N]
     replay_final_distance: np.ndarray  # [N]
     policy_drift: np.ndarray  # [N, T + 1]
     replay_drift: np.ndarray  # [N, T + 1]
+    feedback_final_distance: np.ndarray  # [N]
+    feedback_drift: np.ndarray  # [N, T + 1]
+    min_height_ratio: dict  # {"policy" | "replay" | "feedback": [N]}
 
 
 def training_task_check(setup, econfig, state) -> TrainingTaskCheck:
@@ -238,21 +243,27 @@ def training_task_check(setup, econfig, state) -> TrainingTaskCheck:
     ch, cfg = setup.ch, setup.config
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), cfg.alpha)
     tasks, ptask = params.cost.task, params.ptask
-    _, actions = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, outer.PARAM_AXES))(
+    states, actions = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, outer.PARAM_AXES))(
         state.x, params)
     T = cfg.horizon
 
-    def one(x, goal, heading, v_prev, f_prev, acts):
+    def one(x, goal, heading, v_prev, f_prev, s_bar, acts, gains):
         start = execute.ExecState(q=x.q[0], v_prev=v_prev, f_prev=f_prev, r=x.r[0])
         ro = execute.rollout(ch, cfg.policy, econfig, setup.weights, state.policy, start,
                              jnp.tile(goal, (T, 1)), jnp.full((T,), heading))
         rep = execute.replay(ch, econfig, setup.weights, start, acts, goal, heading)
-        return ro.q, rep.q
+        fb = execute.replay(ch, econfig, setup.weights, start, acts, goal, heading, feedback=(s_bar, gains))
+        return ro.q, rep.q, fb.q
 
-    q_pol, q_rep = jax.jit(jax.vmap(one))(state.x, tasks.goal, tasks.heading, ptask.v_prev, ptask.f_prev, actions)
+    q_pol, q_rep, q_fb = jax.jit(jax.vmap(one))(state.x, tasks.goal, tasks.heading, ptask.v_prev, ptask.f_prev,
+                                                states, actions, state.gains)
     axes = 2 if ch.spec.goal_space == "horizontal" else 3
-    r_x, r_pol, r_rep = (_root_positions(ch, q)[..., :axes] for q in (state.x.q, q_pol, q_rep))
+    roots = {k: _root_positions(ch, np.asarray(q)) for k, q in
+             (("x", state.x.q), ("policy", q_pol), ("replay", q_rep), ("feedback", q_fb))}
     goal = np.asarray(tasks.goal)[:, None, :axes]
-    dist = lambda r: np.linalg.norm(r[:, -1] - goal[:, 0], axis=1)
-    return TrainingTaskCheck(dist(r_x), dist(r_pol), dist(r_rep), np.linalg.norm(r_pol - r_x, axis=2),
-                             np.linalg.norm(r_rep - r_x, axis=2))
+    dist = lambda k: np.linalg.norm(roots[k][:, -1, :axes] - goal[:, 0], axis=1)  # noqa: E731
+    drift = lambda k: np.linalg.norm(roots[k][..., :axes] - roots["x"][..., :axes], axis=2)  # noqa: E731
+    standing = ch.standing_height if ch.spec.goal_space == "horizontal" else np.nan
+    low = {k: roots[k][..., 2].min(axis=1) / standing for k in ("policy", "replay", "feedback")}
+    return TrainingTaskCheck(dist("x"), dist("policy"), dist("replay"), drift("policy"), drift("replay"),
+                             dist("feedback"), drift("feedback"), low)

@@ -11,6 +11,17 @@ for each task and time step. s^t and a^t read only the steps (t−1, t, t+1), so
 banded Cholesky factor (`banded.inverse_band`, O(T)), not a dense inverse. C_XX is the
 Gauss–Newton Hessian of everything the optimizer minimises (CIO, coupling, proximal).
 
+Causal gains (`causal=True`; ours): in the formula above the perturbation may move the
+whole trajectory, its past included, so much of it is "explained" by a different past
+(a floating root's position by translating everything before t) and the action at t
+hardly changes. A feedback law has a given past: only the steps from t−1 on (those s^t
+and the future read) may move, X̃ = Z_F s_Xᵀ(…)⁻¹ with Z_F = (C_XX restricted to F =
+{t−1, …, S−1})⁻¹ — the time-varying LQR feedback of the linearised problem. Its window
+needs no inversion: with L' the Cholesky factor of C_XX in reverse step order
+(`solver.hessian_factor(..., reverse=True)`), C_FF = L'_F L'_Fᵀ for the leading part
+L'_F of L', and the trailing 3 × 3 block window of (L'_F L'_Fᵀ)⁻¹ is (W Wᵀ)⁻¹ with W that
+window of L' (the inverse of a triangular matrix has its trailing block's inverse there).
+
 Shapes: n tangent size, S = T + 1 steps; gains [T, da, ds].
 """
 
@@ -40,6 +51,25 @@ def local_inverse(z_band: banded.BandedMatrix, steps) -> jax.Array:
     return jnp.concatenate(rows, axis=0)
 
 
+def causal_local_inverse(reverse_factor: banded.BandedCholesky, first) -> jax.Array:
+    """(C_FF)⁻¹ on the steps (first, first+1, first+2) [3n, 3n], F = {first, …, S−1}, from
+    the factor L' of the reversed Hessian: (W Wᵀ)⁻¹, W = L' on reversed indices m−3 … m−1
+    (m = S − first), i.e. steps first+2, first+1, first."""
+    blocks = reverse_factor.blocks
+    S = blocks.shape[0]
+    top = S - first - 3
+    zero = jnp.zeros_like(blocks[0, 0])
+    rows = []
+    for i in range(3):
+        row = [blocks[top + i, i - j] if i >= j else zero for j in range(3)]
+        rows.append(jnp.concatenate(row, axis=1))
+    w = jnp.concatenate(rows, axis=0)  # reversed order (first+2, first+1, first)
+    n = blocks.shape[-1]
+    flip = np.concatenate([np.arange(n) + k * n for k in (2, 1, 0)])  # back to (first, first+1, first+2)
+    precision = (w @ w.T)[flip][:, flip]
+    return banded.spd_solve(precision, jnp.eye(3 * n, dtype=w.dtype))
+
+
 def woodbury_gain(z_local, s_x, a_x, lam) -> jax.Array:
     """a_X Z s_Xᵀ (s_X Z s_Xᵀ + I/λ)⁻¹ with Z [m, m], s_X [ds, m], a_X [da, m]."""
     b = z_local @ s_x.T
@@ -62,14 +92,16 @@ def _state_action_jacobians(problem, ch, window, start, params, first):
 
     width = 2 if first else 3
     term = solver.WindowTerm("state_action", width, (0,), fn)
-    _, jac = solver.window_jacobian(problem, term, window, start, params)
+    _, jac, _ = solver.window_jacobian(problem, term, window, start, params)
     return jac
 
 
 def feedback_gains(problem: solver.BandedLeastSquares, ch: Character, x, params,
-                   factor: banded.BandedCholesky, lam) -> jax.Array:
+                   factor: banded.BandedCholesky, lam, causal: bool = False) -> jax.Array:
     """a_s [T, da, ds] for one task at trajectory x; `factor` is the Cholesky factor of
-    the optimizer's Hessian at x (`solver.hessian_factor`).
+    the optimizer's Hessian at x (`solver.hessian_factor`), or with `causal` of that
+    Hessian in reverse step order (`solver.hessian_factor(..., reverse=True)`): the past
+    before the window is given.
 
     All T time steps in one batch: step t uses the window of steps (t−1, t, t+1), and
     t = 0 the window (0, 1, 2), whose third step s⁰ and a⁰ do not read."""
@@ -78,7 +110,11 @@ def feedback_gains(problem: solver.BandedLeastSquares, ch: Character, x, params,
     if T < 2:
         raise ValueError(f"feedback gains need a horizon >= 2, got {T}")
     ds, da = observation.sizes(ch, n - ch.nv - 3 * ch.n_contacts)
-    z_band = banded.inverse_band(factor)
+    if causal:
+        local = lambda start: causal_local_inverse(factor, start)  # noqa: E731
+    else:
+        z_band = banded.inverse_band(factor)
+        local = lambda start: local_inverse(z_band, start + jnp.arange(3))  # noqa: E731
     # Jacobians of (s^t, a^t) w.r.t. the window's steps: t = 0 on (0, 1), padded to 3 steps
     w0 = jax.tree.map(lambda a: a[:2], x)
     jac0 = _state_action_jacobians(problem, ch, w0, jnp.asarray(0), params, True)
@@ -93,7 +129,6 @@ def feedback_gains(problem: solver.BandedLeastSquares, ch: Character, x, params,
 
     # one batched solve for all t (see `spd_solve`)
     def one(jac, start):
-        z_local = local_inverse(z_band, start + jnp.arange(3))
-        return woodbury_gain(z_local, jac[:ds], jac[ds:], lam)
+        return woodbury_gain(local(start), jac[:ds], jac[ds:], lam)
 
     return jax.vmap(one)(jacs, starts)

@@ -10,8 +10,9 @@
        steps (between, the last ones are reused: they cost as much as an LM iteration)
     4. one regression pass over all (s + ε, a + a_s ε) with ε frozen (`regression.py`),
        and over their mirrored copies when `mirror` names planes (`symmetry.py`); with
-       `goal_tangents = σ_g` > 0 also over every task moved to a random goal g + δ,
-       δ ~ N(0, σ_g²), to first order (`goal_tangents.py`, from the gains' factor of JᵀJ)
+       `goal_tangents = σ_g` > 0 also over every task moved to `goal_tangent_draws` random
+       goals g + δ, δ ~ N(0, σ_g²), to first order (`goal_tangents.py`, from the gains'
+       factor of JᵀJ)
 
 3 and 4 (the "fit") run in every step, or with `fit_warmup = k` only from k steps before
 the coupling starts: the earlier warm-up steps are CIO alone (a `lax.cond`, so they skip
@@ -73,6 +74,7 @@ class OuterConfig:
     joint: bool = True  # False: ablation no_joint (trajectories never see the policy)
     use_gains: bool = True  # False: ablation no_gains (a_s = 0)
     gains_every: int = 1  # recompute a_s every this many outer steps (reused in between)
+    causal_gains: bool = False  # True: gains with the past fixed (gains.py; ours), False: the paper's
     order: str = "sequential"  # "sequential" (TO, then gains + regression) or "simultaneous"
     policy_branch_steps: int = 0  # k > 0: children start k policy steps off their parent (policy_branches.py)
     mirror: tuple[str, ...] = ()  # planes of the character's mirror symmetry: the regression also
@@ -80,6 +82,9 @@ class OuterConfig:
     fit_warmup: int | None = None  # gains + regression only in the last k warm-up steps (None: all)
     goal_tangents: float = 0.0  # σ_g > 0 (m): the regression also learns each task moved to a goal
     #                             offset δ ~ N(0, σ_g²) to first order (goal_tangents.py); 0 = off
+    goal_tangent_draws: int = 1  # δ per task and outer step
+    goal_tangent_derivative: str = "exact"  # ∂_g∇C: "exact" (forward over reverse, per δ) or
+    #                                         "gauss_newton" (Jᵀ∂r/∂g from the Jacobian pass: cheap)
     mu0: float = 1e-2
     continuation_start: float = 1.0  # physics scale at LM iteration 0 (cio-optimize's continuation)
     continuation_ramp: int = 0  # LM iterations (outer steps × to_iterations) to reach scale 1
@@ -90,7 +95,7 @@ class OuterConfig:
         object.__setattr__(self, "mirror", tuple(self.mirror))  # a YAML list is fine
 
     def validate(self) -> "OuterConfig":
-        for name in ("horizon", "to_iterations", "gains_every"):
+        for name in ("horizon", "to_iterations", "gains_every", "goal_tangent_draws"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"{name}: must be an integer >= 1, got {v!r}")
@@ -110,6 +115,9 @@ class OuterConfig:
         if self.fit_warmup is not None and not (isinstance(self.fit_warmup, int) and self.fit_warmup >= 1):
             raise ValueError(f"fit_warmup: must be null (fit in every warm-up step) or an integer >= 1 (the "
                              f"normaliser is set from the data of the warm-up's fitted steps), got {self.fit_warmup!r}")
+        if self.goal_tangent_derivative not in ("exact", "gauss_newton"):
+            raise ValueError(f"goal_tangent_derivative: must be 'exact' or 'gauss_newton', "
+                             f"got {self.goal_tangent_derivative!r}")
         if self.order not in ("sequential", "simultaneous"):
             raise ValueError(f"order: must be 'sequential' or 'simultaneous', got {self.order!r}")
         self.policy.validate()
@@ -250,21 +258,44 @@ def _optimise(setup: Setup, x, mu, params, lin):
     return jax.vmap(one, in_axes=(0, 0, PARAM_AXES, 0))(x, mu, params, lin)  # lin None: an empty pytree
 
 
-def _factors(setup: Setup, x, params, lin):
-    """Cholesky factors of every task's JᵀJ at x (`lin`: the linearisations at x, or None)."""
+def _gauss_newton_goal_tangents(config: OuterConfig) -> bool:
+    return config.goal_tangents > 0 and config.goal_tangent_derivative == "gauss_newton"
+
+
+def _linearize(setup: Setup, x, params):
+    """Every task's linearisation at x (vmapped), with Jᵀ∂r/∂g when the goal tangents use it."""
+    if _gauss_newton_goal_tangents(setup.config):
+        one = lambda xi, p: goal_tangents.linearize(setup.problem, xi, p)  # noqa: E731
+    else:
+        one = lambda xi, p: solver.linearize(setup.problem, xi, p)  # noqa: E731
+    return jax.vmap(one, in_axes=(0, PARAM_AXES))(x, params)
+
+
+def _factors(setup: Setup, x, params, lin, reverse: bool = False):
+    """Cholesky factors of every task's JᵀJ at x (`lin`: the linearisations at x, or None),
+    or with `reverse` of JᵀJ in reverse step order (causal gains)."""
     prob = setup.problem
-    return jax.vmap(lambda xi, p, li: solver.hessian_factor(prob, xi, p, lin=li),
+    return jax.vmap(lambda xi, p, li: solver.hessian_factor(prob, xi, p, lin=li, reverse=reverse),
                     in_axes=(0, PARAM_AXES, 0))(x, params, lin)
+
+
+def _gain_factors(setup: Setup, x, params, lin, factors=None):
+    """The factors `_gains` needs: `factors` (those of JᵀJ at x) for the paper's gains, the
+    reversed ones for causal gains."""
+    if setup.config.causal_gains:
+        return _factors(setup, x, params, lin, reverse=True)
+    return _factors(setup, x, params, lin) if factors is None else factors
 
 
 def _gains(setup: Setup, state: TrainState, x, params, factors):
     """a_s [N, T, da, ds] at x (every `gains_every` steps; the previous ones otherwise);
-    `factors()` gives the `_factors` at x (called only in the steps that compute gains)."""
+    `factors()` gives the `_gain_factors` at x (called only in the steps that compute gains)."""
     cfg, ch, prob = setup.config, setup.ch, setup.problem
     if not cfg.use_gains:
         return jnp.zeros_like(state.gains)
 
-    task_gains = lambda xi, p, f: gains_lib.feedback_gains(prob, ch, xi, p, f, cfg.lam)  # noqa: E731
+    task_gains = lambda xi, p, f: gains_lib.feedback_gains(prob, ch, xi, p, f, cfg.lam,  # noqa: E731
+                                                           causal=cfg.causal_gains)
     compute = lambda: jax.vmap(task_gains, in_axes=(0, PARAM_AXES, 0))(x, params, factors())
     if cfg.gains_every == 1:
         return compute()
@@ -278,26 +309,39 @@ def _samples(setup: Setup, x, params) -> regression.Samples:
     return regression.Samples(s.reshape(-1, s.shape[-1]), a.reshape(-1, a.shape[-1]))
 
 
-def _goal_tangent_samples(setup: Setup, x, params, factors, key) -> regression.Samples:
-    """Clean samples [N·T] of every task moved to a random nearby goal (goal_tangents.py)."""
-    delta = goal_tangents.goal_offsets(setup.ch, key, x.q.shape[0], setup.config.goal_tangents, x.q.dtype)
-    moved = lambda xi, p, f, d: goal_tangents.moved_task(setup.problem, xi, p, f, d)
-    x_moved, p_moved = jax.vmap(moved, in_axes=(0, PARAM_AXES, 0, 0), out_axes=(0, PARAM_AXES))(
-        x, params, factors, delta)
-    return _samples(setup, x_moved, p_moved)
+def _goal_tangent_samples(setup: Setup, x, params, factors, key, parameter_jacobian=None) -> regression.Samples:
+    """Clean samples [K·N·T] (draw-major) of every task moved to K = `goal_tangent_draws`
+    random nearby goals (goal_tangents.py): with the exact ∂_g∇C, or with its Gauss–Newton
+    part when `parameter_jacobian` [N, S, n, 3] (Jᵀ∂r/∂g at x) is given."""
+    cfg, prob = setup.config, setup.problem
+    n, k = x.q.shape[0], cfg.goal_tangent_draws
+    delta = goal_tangents.goal_offsets(setup.ch, key, k * n, cfg.goal_tangents, x.q.dtype).reshape(k, n, 3)
+    if parameter_jacobian is None:
+        exact = lambda xi, p, f, d: goal_tangents.goal_step(prob, xi, p, f, d)  # noqa: E731
+        steps = jax.vmap(lambda d: jax.vmap(exact, in_axes=(0, PARAM_AXES, 0, 0))(x, params, factors, d))(delta)
+    else:
+        x_g = jax.vmap(goal_tangents.goal_jacobian)(factors, parameter_jacobian)  # [N, S, n, 3]
+        steps = jnp.einsum("isnp,kip->kisn", x_g, delta)
+    move = jax.vmap(lambda xi, p, st, d: goal_tangents.moved(prob, xi, p, st, d),
+                    in_axes=(0, PARAM_AXES, 0, 0), out_axes=(0, PARAM_AXES))
+    drawn = [_samples(setup, *move(x, params, steps[j], delta[j])) for j in range(k)]
+    return regression.Samples(jnp.concatenate([d.inputs for d in drawn]),
+                              jnp.concatenate([d.targets for d in drawn]))
 
 
 def _regress(setup: Setup, state: TrainState, clean: regression.Samples, params, gains, key,
              extra: regression.Samples | None = None) -> regression.PassResult:
-    """One regression pass on the noisy samples of `clean` (and of `extra`, samples of the
-    same tasks with the same ε and gains: the goal tangents) and their mirrored copies."""
+    """One regression pass on the noisy samples of `clean` (and of `extra`, K copies of the
+    same tasks' samples, stacked, with the same ε and gains: the goal tangents) and their
+    mirrored copies."""
     cfg = setup.config
     s, a = clean
     noise = params.noise.reshape(s.shape)
     gains = gains.reshape(-1, *gains.shape[-2:])
     if extra is not None:
+        copies = 1 + extra.inputs.shape[0] // s.shape[0]
         s, a = jnp.concatenate([s, extra.inputs]), jnp.concatenate([a, extra.targets])
-        noise, gains = jnp.concatenate([noise, noise]), jnp.concatenate([gains, gains])
+        noise, gains = jnp.concatenate([noise] * copies), jnp.concatenate([gains] * copies)
     track = state.iteration < jnp.maximum(cfg.warmup, 1)
     fresh = policy_lib.normalizer(*symmetry.augment(setup.mirrors, s, a), cfg.policy.std_floor,
                                   state.policy.norm.a_mean.dtype)
@@ -316,12 +360,15 @@ def _fit(setup: Setup, state: TrainState, x, params, lin, key):
 
     def run():
         if not setup.config.goal_tangents:
-            gains = _gains(setup, state, x, params, lambda: _factors(setup, x, params, lin))
+            gains = _gains(setup, state, x, params, lambda: _gain_factors(setup, x, params, lin))
             return gains, _regress(setup, state, clean, params, gains, key)
         k_reg, k_goal = jax.random.split(key)
-        factors = _factors(setup, x, params, lin)
-        gains = _gains(setup, state, x, params, lambda: factors)
-        extra = _goal_tangent_samples(setup, x, params, factors, k_goal)
+        gauss_newton = _gauss_newton_goal_tangents(setup.config)
+        lin_x = _linearize(setup, x, params) if gauss_newton and lin is None else lin
+        factors = _factors(setup, x, params, lin_x)
+        gains = _gains(setup, state, x, params, lambda: _gain_factors(setup, x, params, lin_x, factors))
+        extra = _goal_tangent_samples(setup, x, params, factors, k_goal,
+                                      lin_x.parameter_jacobian if gauss_newton else None)
         return gains, _regress(setup, state, clean, params, gains, k_reg, extra)
 
     if setup.config.fit_warmup is None:
@@ -342,7 +389,7 @@ def outer_step(setup: Setup, state: TrainState, key) -> tuple[TrainState, OuterM
     if cfg.order == "simultaneous":
         # gains and regression at X̄, TO against θ̄: one linearisation at X̄ serves the gains
         # and the first LM iteration
-        lin = jax.vmap(lambda xi, p: solver.linearize(prob, xi, p), in_axes=(0, PARAM_AXES))(state.x, params)
+        lin = _linearize(setup, state.x, params)
         new_gains, reg, clean, fitted = _fit(setup, state, state.x, params, lin, k_reg)
         st = _optimise(setup, state.x, state.mu, params, lin)
     else:  # sequential: TO, then gains and regression at the new trajectories

@@ -79,6 +79,15 @@ class Linearization(NamedTuple):
     cost: jax.Array  # scalar
     gradient: jax.Array  # [S, n]  Jᵀ r
     hessian: banded.BandedMatrix  # JᵀJ, blocks [S, b+1, n, n]
+    parameter_jacobian: jax.Array | None = None  # [S, n, p]  Jᵀ ∂r/∂θ (with a `Parameter`)
+
+
+class Parameter(NamedTuple):
+    """A parameter θ [p] the residuals depend on through `params_of(θ)` (e.g. a task's
+    goal): `linearize` then also returns Jᵀ ∂r/∂θ, the Gauss–Newton part of ∂_θ(Jᵀr)."""
+
+    params_of: Callable[[jax.Array], Params]
+    theta: jax.Array  # [p]
 
 
 class SolverState(NamedTuple):
@@ -120,44 +129,54 @@ def term_costs(problem: BandedLeastSquares, x, params) -> dict[str, jax.Array]:
     return {t.name: 0.5 * jnp.sum(_term_residuals(problem, t, x, params) ** 2) for t in problem.terms}
 
 
-def window_jacobian(problem, term, window, start, params):
-    """Residual [m] and its Jacobian [m, width, n] w.r.t. the window's tangent at 0."""
+def window_jacobian(problem, term, window, start, params, parameter: Parameter | None = None):
+    """Residual [m] and its Jacobian [m, width, n] w.r.t. the window's tangent at 0; with
+    a `parameter` also ∂r/∂θ [m, p] (its p directions ride in the same forward pass)."""
     n, w = problem.tangent_size, term.width
     mask = np.ones((w, n), bool) if term.tangent_mask is None else np.asarray(term.tangent_mask, bool)
     active = np.flatnonzero(mask.reshape(-1))
     dtype = jax.tree.leaves(window)[0].dtype
 
-    def residual(reduced):
+    def residual(reduced, theta=None):
         delta = jnp.zeros(w * n, dtype).at[active].set(reduced).reshape(w, n)
         moved = jax.vmap(problem.retract)(window, delta)
-        return term.fn(moved, start, params)
+        return term.fn(moved, start, params if theta is None else parameter.params_of(theta))
 
     zero = jnp.zeros(active.size, dtype)
     r = residual(zero)
-    jac_reduced = jax.jacfwd(residual)(zero)
+    if parameter is None:
+        jac_reduced, jac_theta = jax.jacfwd(residual)(zero), None
+    else:
+        jac_reduced, jac_theta = jax.jacfwd(residual, argnums=(0, 1))(zero, parameter.theta)
     jac = jnp.zeros((r.shape[0], w * n), dtype).at[:, active].set(jac_reduced)
-    return r, jac.reshape(r.shape[0], w, n)
+    return r, jac.reshape(r.shape[0], w, n), jac_theta
 
 
-def linearize(problem: BandedLeastSquares, x, params) -> Linearization:
-    """Cost, gradient Jᵀr and Gauss–Newton Hessian JᵀJ (block-banded) at x."""
+def linearize(problem: BandedLeastSquares, x, params, parameter: Parameter | None = None) -> Linearization:
+    """Cost, gradient Jᵀr and Gauss–Newton Hessian JᵀJ (block-banded) at x; with a
+    `parameter` (whose `params_of(theta)` must equal `params`) also Jᵀ ∂r/∂θ [S, n, p]."""
     S, n, b = problem.n_steps, problem.tangent_size, problem.bandwidth
     dtype = jax.tree.leaves(x)[0].dtype
     grad = jnp.zeros((S, n), dtype)
     hess = jnp.zeros((S, b + 1, n, n), dtype)
+    mixed = None if parameter is None else jnp.zeros((S, n, parameter.theta.shape[0]), dtype)
     total = jnp.zeros((), dtype)
     for term in problem.terms:
         starts = np.asarray(term.starts, np.int32)
         windows = _windows(x, starts, term.width)
-        r, jac = jax.vmap(lambda w, s: window_jacobian(problem, term, w, s, params))(windows, jnp.asarray(starts))
+        r, jac, jac_theta = jax.vmap(lambda w, s: window_jacobian(problem, term, w, s, params, parameter))(
+            windows, jnp.asarray(starts))
         total = total + 0.5 * jnp.sum(r**2)
         g = jnp.einsum("kmin,km->kin", jac, r)  # [K, w, n]
+        m = None if parameter is None else jnp.einsum("kmin,kmp->kinp", jac, jac_theta)  # [K, w, n, p]
         for i in range(term.width):
             grad = grad.at[starts + i].add(g[:, i])
+            if m is not None:
+                mixed = mixed.at[starts + i].add(m[:, i])
             for j in range(i + 1):
                 block = jnp.einsum("kmp,kmq->kpq", jac[:, :, i], jac[:, :, j])
                 hess = hess.at[starts + i, i - j].add(block)
-    return Linearization(cost=total, gradient=grad, hessian=banded.BandedMatrix(hess))
+    return Linearization(cost=total, gradient=grad, hessian=banded.BandedMatrix(hess), parameter_jacobian=mixed)
 
 
 def retract_all(problem: BandedLeastSquares, x, delta):
@@ -169,7 +188,8 @@ def gradient_derivative(problem: BandedLeastSquares, x, params_of: Callable[[Any
     """∂_θ(Jᵀr) θ̇ [S, n]: how the gradient at x moves when the parameters `params_of(θ)`
     move along θ̇ — exact (forward mode over the reverse-mode gradient), the J̇ᵀr part
     included. At a minimiser x*(θ), implicit differentiation of Jᵀr = 0 gives
-    dx*/dθ · θ̇ = −H⁻¹ of it (H the Hessian; `goal_tangents.py` uses JᵀJ)."""
+    dx*/dθ · θ̇ = −H⁻¹ of it (H the Hessian; `goal_tangents.py` uses JᵀJ). Its
+    Gauss–Newton part Jᵀ ∂r/∂θ comes almost free with `linearize(..., parameter)`."""
     dtype = jax.tree.leaves(x)[0].dtype
     zero = jnp.zeros((problem.n_steps, problem.tangent_size), dtype)
 
@@ -227,12 +247,14 @@ def iterate(problem: BandedLeastSquares, state: SolverState, params, trials: int
 
 
 def hessian_factor(problem: BandedLeastSquares, x, params, mu: float = 1e-8,
-                   lin: Linearization | None = None) -> banded.BandedCholesky:
+                   lin: Linearization | None = None, reverse: bool = False) -> banded.BandedCholesky:
     """Cholesky factor of JᵀJ + μ I at x (reused by the feedback gains); `lin`: the
-    linearisation at x if already computed."""
+    linearisation at x if already computed; `reverse`: of the matrix with its steps in
+    reverse order (`banded.reverse`: factors every trailing submatrix, for causal gains)."""
     if lin is None:
         lin = linearize(problem, x, params)
-    return banded.cholesky(banded.add_diagonal(lin.hessian, mu))
+    hessian = banded.add_diagonal(lin.hessian, mu)
+    return banded.cholesky(banded.reverse(hessian) if reverse else hessian)
 
 
 def solve(problem: BandedLeastSquares, x0, params, iterations: int, mu0: float = 1e-2) -> Solution:

@@ -31,6 +31,8 @@ outer:
   joint: true
   use_gains: true
   gains_every: 1          # recompute the feedback gains every this many outer steps (between: reused)
+  causal_gains: false     # true: feedback gains with the past fixed (the LQR feedback of the linearised
+                          #   problem; ours, README); false: the paper's (the whole trajectory may move)
   order: sequential       # sequential (TO, then gains + regression at the new X) | simultaneous (README)
   policy_branch_steps: 0  # k > 0: once coupled, a branch starts where the policy gets in k steps from
                           #   its parent's trajectory (DAgger-style, README); 0 = on the trajectory
@@ -38,6 +40,8 @@ outer:
                           #   about half the step time); null = in every step
   goal_tangents: 0.0      # σ_g > 0 (m): the regression also learns every task moved to a random goal
                           #   offset δ ~ N(0, σ_g²), to first order by implicit differentiation (ours, README)
+  goal_tangent_draws: 1   # δ per task and outer step
+  goal_tangent_derivative: exact   # ∂_g∇C exact (forward over reverse, per δ) | gauss_newton (Jᵀ∂r/∂g, cheap)
   mirror: []              # mirror planes of the character ([y] biped, [y, z] swimmer): the regression
                           #   also learns every sample's mirrored copies (symmetry.py)
   n_memory: 4             # recurrent memory units r

@@ -189,6 +189,20 @@ def test_inverse_band_matches_dense_inverse(problem):
     np.testing.assert_allclose(z.blocks, z_ref, **TOL)
 
 
+def test_reverse_matches_dense_flip(problem):
+    """`reverse` is the dense matrix with its block order reversed, and the factor of the
+    reversed matrix factors every trailing principal submatrix of A (exact algebra)."""
+    K, b, n = problem["K"], problem["b"], problem["n"]
+    order = np.concatenate([np.arange(n) + k * n for k in range(K - 1, -1, -1)])
+    flipped = problem["a_dense"][order][:, order]
+    rev = banded.reverse(problem["a"])
+    np.testing.assert_allclose(banded.to_dense(rev), flipped, **TOL)
+    l_rev = np.asarray(banded.to_dense(banded.cholesky(rev)))
+    k = K // 2
+    lead = (K - k) * n  # trailing steps k … K-1 of A = leading K-k of the reversed A
+    np.testing.assert_allclose(l_rev[:lead, :lead] @ l_rev[:lead, :lead].T, flipped[:lead, :lead], **TOL)
+
+
 def test_spd_solve_matches_numpy():
     """The LAPACK-free SPD solve (used inside compiled steps) against numpy (1e-10)."""
     rng = np.random.default_rng(5)

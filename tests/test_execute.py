@@ -109,3 +109,25 @@ def test_replay_of_the_physical_action_lands_on_mujoco(biped, fall):
     np.testing.assert_allclose(ro.q[1, :3], q1[:3], atol=1e-8)
     np.testing.assert_allclose(ro.q[1, 7:], q1[7:], atol=1e-8)
     assert ro.q.shape == (2, biped.nq) and float(ro.info.root_force_ratio[0]) < 1e-8
+
+
+def test_replay_with_feedback_is_the_replay_of_the_corrected_action(biped, fall):
+    """`execute.replay(..., feedback=(s̄, a_s))` commands ā + a_s (s − s̄) with the sensed s:
+    one step from a state whose s is s̄ + Δ equals the open-loop replay of ā + a_s Δ (the
+    same T = 1 solve on the same command: float64 rounding, 1e-10)."""
+    q0, v0, _, v1 = fall
+    heading, goal = jnp.asarray(0.4), jnp.array([1.0, 0.0, 0.9])
+    r = jnp.asarray([0.1, -0.2])
+    state = execute.ExecState(q=jnp.asarray(q0), v_prev=jnp.asarray(v0),
+                              f_prev=jnp.zeros((biped.n_contacts, 3)), r=r)
+    a_bar = observation.act(biped, jnp.asarray(v1), r, r, jnp.zeros((biped.n_contacts, 3)), heading)
+    s = observation.observe(biped, state.q, state.r, state.v_prev, state.f_prev, goal, heading)
+    key_d, key_g = jax.random.split(jax.random.PRNGKey(0))
+    delta = 0.01 * jax.random.normal(key_d, s.shape)
+    gains = 0.1 * jax.random.normal(key_g, (a_bar.shape[0], s.shape[0]))
+    run = jax.jit(lambda a, fb: execute.replay(biped, execute.ExecConfig(iterations=3), CostWeights(), state, a,
+                                               goal, heading, feedback=fb))
+    closed = run(a_bar[None], ((s - delta)[None], gains[None]))
+    opened = run((a_bar + gains @ delta)[None], None)
+    np.testing.assert_allclose(closed.q, opened.q, rtol=0, atol=1e-10)
+    assert float(jnp.max(jnp.abs(closed.q[1] - run(a_bar[None], None).q[1]))) > 1e-6  # the feedback acts

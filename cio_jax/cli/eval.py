@@ -56,9 +56,9 @@ def _plot(train_rows, curve, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
-def _training_tasks(setup, ecfg, state, success_radius: float) -> dict:
-    """The training segments executed by the policy and by replaying their own actions
-    (`evaluate.training_task_check`), summarised."""
+def _training_tasks(setup, ecfg, state, success_radius: float, fall_ratio: float) -> dict:
+    """The training segments executed by the policy, by replaying their own actions and by
+    that replay through the feedback gains (`evaluate.training_task_check`), summarised."""
     from cio_jax import evaluate
 
     check = evaluate.training_task_check(setup, ecfg, state)
@@ -72,10 +72,16 @@ def _training_tasks(setup, ecfg, state, success_radius: float) -> dict:
         "policy_success_rate": float(np.mean(check.policy_final_distance <= success_radius)),
         "policy_drift_median": {str(k): float(np.median(check.policy_drift[:, k])) for k in drift_steps},
         "replay_drift_median": {str(k): float(np.median(check.replay_drift[:, k])) for k in drift_steps},
+        "feedback_final_distance_median": float(np.median(check.feedback_final_distance)),
+        "feedback_drift_median": {str(k): float(np.median(check.feedback_drift[:, k])) for k in drift_steps},
+        "fall_rate": ({k: float(np.mean(v < fall_ratio)) for k, v in check.min_height_ratio.items()}
+                      if setup.ch.spec.goal_space == "horizontal" else None),
     }
     print(f"[cio-eval] training tasks: final distance median {training_tasks['policy_final_distance_median']:.3f} m "
           f"with the policy, {training_tasks['replay_final_distance_median']:.3f} m replaying the optimised "
-          f"actions, {training_tasks['trajectory_final_distance_median']:.3f} m for the trajectories", flush=True)
+          f"actions ({training_tasks['feedback_final_distance_median']:.3f} m with the feedback gains), "
+          f"{training_tasks['trajectory_final_distance_median']:.3f} m for the trajectories; falls "
+          f"{training_tasks['fall_rate']}", flush=True)
     return training_tasks
 
 
@@ -146,7 +152,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
                       "checkpoint": str(path)})
         print(f"[cio-eval] test error at outer iteration {m['iteration']}: {np.nanmean(e):.4f} rad", flush=True)
 
-    training_tasks = _training_tasks(setup, ecfg, state, cfg.success_radius) if cfg.training_tasks else None
+    training_tasks = _training_tasks(setup, ecfg, state, cfg.success_radius, cfg.fall_ratio) if cfg.training_tasks else None
 
     walker = ch.spec.goal_space == "horizontal"
     train_rows = []

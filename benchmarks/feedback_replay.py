@@ -35,20 +35,13 @@ def main():
     import jax
     import numpy as np
 
-    from cio_jax import evaluate, gains, outer, solver
+    from cio_jax import evaluate, outer
     from cio_jax.cli.train import load_run
 
     _, setup, ecfg, state, _ = load_run(args.checkpoint)
-    ch, prob = setup.ch, setup.problem
-    params = outer.task_params(setup, state, jax.random.PRNGKey(0), setup.config.alpha)
+    ch = setup.ch
     walker = ch.spec.goal_space == "horizontal"
     steps = [k for k in (5, 10, 20, 40) if k <= setup.config.horizon]
-
-    def all_gains(lam, causal):
-        def one(x, p):
-            factor = solver.hessian_factor(prob, x, p, reverse=causal)
-            return gains.feedback_gains(prob, ch, x, p, factor, lam, causal=causal)
-        return jax.vmap(one, in_axes=(0, outer.PARAM_AXES))(state.x, params)
 
     def summary(final, drift, low):
         return {"final_distance_median": float(np.median(final)),
@@ -76,7 +69,7 @@ def main():
     show(f"feedback (stored λ={setup.config.lam:g})", result["feedback"]["stored"])
     for causal in (False, True):
         for lam in args.lam:
-            g = jax.jit(all_gains, static_argnums=1)(lam, causal)
+            g = jax.jit(outer.gains_at, static_argnums=(0, 3))(setup, state, lam, causal)
             c = evaluate.training_task_check(setup, ecfg, state._replace(gains=g))
             row = summary(c.feedback_final_distance, c.feedback_drift, c.min_height_ratio["feedback"])
             row["gain_rms"] = float(np.sqrt(np.mean(np.asarray(g) ** 2)))

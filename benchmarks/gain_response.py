@@ -31,11 +31,11 @@ def main():
     import jax
     import numpy as np
 
-    from cio_jax import coupling, gains, observation, outer, solver
+    from cio_jax import coupling, observation, outer
     from cio_jax.cli.train import load_run
 
     _, setup, _, state, _ = load_run(args.checkpoint)
-    ch, prob = setup.ch, setup.problem
+    ch = setup.ch
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), setup.config.alpha)
     axes = outer.PARAM_AXES
     _, actions = jax.vmap(lambda x, p: coupling.state_action(ch, x, p), in_axes=(0, axes))(state.x, params)
@@ -44,12 +44,6 @@ def main():
     ds, _ = setup.sizes
     first_joint = observation.GOAL_OFFSET.stop + 6  # s = [goal offset (3), rotation (6), joints, ...]
 
-    @jax.jit
-    def all_gains(lam):
-        def one(x, p):
-            return gains.feedback_gains(prob, ch, x, p, solver.hessian_factor(prob, x, p), lam)
-        return jax.vmap(one, in_axes=(0, axes))(state.x, params)
-
     rms = lambda v, idx: float(np.sqrt(np.mean(np.asarray(v)[..., idx] ** 2)))  # noqa: E731
     a = np.asarray(actions)
     result = {"checkpoint": args.checkpoint, "goal_offset_m": args.goal_offset, "joint_rad": args.joint,
@@ -57,7 +51,7 @@ def main():
     print(f"actions: root velocity RMS {result['action_rms']['root_velocity']:.3f} m/s, joint velocity RMS "
           f"{result['action_rms']['joint_velocity']:.3f} rad/s")
     for lam in args.lam:
-        g = np.asarray(all_gains(lam))  # [N, T, da, ds]
+        g = np.asarray(jax.jit(outer.gains_at, static_argnums=0)(setup, state, lam))  # [N, T, da, ds]
         e_goal = np.zeros(ds)
         e_goal[observation.GOAL_OFFSET.start + 1] = args.goal_offset
         e_joint = np.zeros(ds)

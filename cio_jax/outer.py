@@ -303,6 +303,15 @@ def _gains(setup: Setup, state: TrainState, x, params, factors):
     return jax.lax.cond((state.iteration - fit_start(cfg)) % cfg.gains_every == 0, compute, lambda: state.gains)
 
 
+def gains_at(setup: Setup, state: TrainState, lam, causal: bool = False) -> jax.Array:
+    """The feedback gains [N, T, da, ds] of a run's current trajectories at any λ, the
+    paper's or causal ones (diagnostics: `benchmarks/gain_response.py`, `feedback_replay.py`)."""
+    params = task_params(setup, state, jax.random.PRNGKey(0), setup.config.alpha)
+    factors = _factors(setup, state.x, params, None, reverse=causal)
+    return jax.vmap(lambda xi, p, f: gains_lib.feedback_gains(setup.problem, setup.ch, xi, p, f, lam, causal=causal),
+                    in_axes=(0, PARAM_AXES, 0))(state.x, params, factors)
+
+
 def _samples(setup: Setup, x, params) -> regression.Samples:
     """The clean samples (s, a) [N·T, ds / da] of the trajectories x."""
     s, a = jax.vmap(lambda xi, p: coupling.state_action(setup.ch, xi, p), in_axes=(0, PARAM_AXES))(x, params)

@@ -196,4 +196,4 @@ def test_outer_goal_tangent_samples_are_each_task_moved_alone(hopper, derivative
             s_i, a_i = one(x_i, take(params, i), f_i, delta[j, i])
             rows = slice((j * n + i) * 5, (j * n + i + 1) * 5)
             assert _rel(got.inputs[rows], s_i) < 1e-7 and _rel(got.targets[rows], a_i) < 1e-7
-            assert _rel(got.targets[rows], clean.targets[rows % clean.targets.shape[0]]) > 1e-6
+            assert _rel(got.targets[rows], clean.targets[i * 5:(i + 1) * 5]) > 1e-6

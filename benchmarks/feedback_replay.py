@@ -15,30 +15,23 @@ mode and writes JSON next to the checkpoint.
 
 from __future__ import annotations
 
-import argparse
-import json
-import pathlib
 import time
+
+import run_analysis  # benchmarks/: shared checkpoint loading and JSON output
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("checkpoint")
+    ap = run_analysis.parser(__doc__)
     ap.add_argument("--lam", type=float, nargs="*", default=[1e2, 1e4])
     ap.add_argument("--fall-ratio", type=float, default=0.7)
-    ap.add_argument("--out", default=None, help="JSON path (default: next to the checkpoint)")
     args = ap.parse_args()
 
-    from cio_jax.cli.common import configure_jax
-
-    configure_jax(True, "~/.cache/cio_jax/jit")
+    _, setup, ecfg, state, _ = run_analysis.load(args)  # JAX configured before it is imported
     import jax
     import numpy as np
 
     from cio_jax import evaluate, outer
-    from cio_jax.cli.train import load_run
 
-    _, setup, ecfg, state, _ = load_run(args.checkpoint)
     ch = setup.ch
     walker = ch.spec.goal_space == "horizontal"
     steps = [k for k in (5, 10, 20, 40) if k <= setup.config.horizon]
@@ -76,9 +69,7 @@ def main():
             name = f"{'causal' if causal else 'paper'} λ={lam:g}"
             result["feedback"][name] = row
             show(name, row)
-    out = pathlib.Path(args.out) if args.out else pathlib.Path(args.checkpoint).parent / "feedback_replay.json"
-    out.write_text(json.dumps(result, indent=1))
-    print(f"wrote {out}")
+    run_analysis.write(args, "feedback_replay.json", result)
 
 
 if __name__ == "__main__":

@@ -11,30 +11,22 @@ the RMS of the actions themselves. Prints a line per λ and writes JSON.
 
 from __future__ import annotations
 
-import argparse
-import json
-import pathlib
+import run_analysis  # benchmarks/: shared checkpoint loading and JSON output
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("checkpoint")
+    ap = run_analysis.parser(__doc__)
     ap.add_argument("--lam", type=float, nargs="+", default=[1e2, 1e3, 1e4, 1e5, 1e6])
     ap.add_argument("--goal-offset", type=float, default=0.1)
     ap.add_argument("--joint", type=float, default=0.05)
-    ap.add_argument("--out", default=None, help="JSON path (default: next to the checkpoint)")
     args = ap.parse_args()
 
-    from cio_jax.cli.common import configure_jax
-
-    configure_jax(True, "~/.cache/cio_jax/jit")
+    _, setup, _, state, _ = run_analysis.load(args)  # JAX configured before it is imported
     import jax
     import numpy as np
 
     from cio_jax import coupling, observation, outer
-    from cio_jax.cli.train import load_run
 
-    _, setup, _, state, _ = load_run(args.checkpoint)
     ch = setup.ch
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), setup.config.alpha)
     axes = outer.PARAM_AXES
@@ -64,9 +56,7 @@ def main():
         print(f"λ = {lam:.0e}: {args.goal_offset} m of goal offset → root velocity {row['goal_offset']['root_velocity']:.4f} "
               f"m/s, joint velocities {row['goal_offset']['joint_velocity']:.4f} rad/s; {args.joint} rad of the first "
               f"joint → joint velocities {row['joint']['joint_velocity']:.4f} rad/s (RMS)", flush=True)
-    out = pathlib.Path(args.out) if args.out else pathlib.Path(args.checkpoint).parent / "gain_response.json"
-    out.write_text(json.dumps(result, indent=1))
-    print(f"wrote {out}")
+    run_analysis.write(args, "gain_response.json", result)
 
 
 if __name__ == "__main__":

@@ -14,9 +14,7 @@ within a few degrees. Prints one line per row and writes JSON.
 
 from __future__ import annotations
 
-import argparse
-import json
-import pathlib
+import run_analysis  # benchmarks/: shared checkpoint loading and JSON output
 
 
 def rotated(directions, angle, rng):
@@ -38,27 +36,21 @@ def rotated(directions, angle, rng):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("checkpoint")
+    ap = run_analysis.parser(__doc__)
     ap.add_argument("--offsets", type=float, nargs="+", default=[0, 10, 20, 40, 90])
     ap.add_argument("--repeats", type=int, default=4, help="random rotation axes per trial goal and offset")
     ap.add_argument("--random-goals", type=int, default=64)
     ap.add_argument("--joint-noise", type=float, nargs="+", default=[0.0, 0.02])
     ap.add_argument("--radius", type=float, default=0.2)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=None, help="JSON path (default: next to the checkpoint)")
     args = ap.parse_args()
 
-    from cio_jax.cli.common import configure_jax
-
-    configure_jax(True, "~/.cache/cio_jax/jit")
+    cfg, setup, ecfg, state, _ = run_analysis.load(args)  # JAX configured before it is imported
     import jax.numpy as jnp
     import numpy as np
 
     from cio_jax import evaluate, segments
-    from cio_jax.cli.train import load_run
 
-    cfg, setup, ecfg, state, _ = load_run(args.checkpoint)
     ch, ocfg = setup.ch, setup.config
     horizontal = ch.spec.goal_space == "horizontal"
     T = ocfg.horizon
@@ -102,10 +94,8 @@ def main():
                   "success_rate": float(np.mean(d <= args.radius))}
     print(f"random goals: final distance median {random_row['final_distance_median']:.3f} m, within "
           f"{args.radius} m {random_row['success_rate']:.2f}", flush=True)
-    out = pathlib.Path(args.out) if args.out else pathlib.Path(args.checkpoint).parent / "goal_generalisation.json"
-    out.write_text(json.dumps({"checkpoint": args.checkpoint, "n_trials": int(len(trial)), "horizon": T,
-                               "radius": args.radius, "offsets": rows, "random_goals": random_row}, indent=1))
-    print(f"wrote {out}")
+    run_analysis.write(args, "goal_generalisation.json", {"checkpoint": args.checkpoint, "n_trials": int(len(trial)), "horizon": T,
+                               "radius": args.radius, "offsets": rows, "random_goals": random_row})
 
 
 if __name__ == "__main__":

@@ -13,32 +13,25 @@ line per size and writes JSON.
 
 from __future__ import annotations
 
-import argparse
-import json
-import pathlib
 import time
+
+import run_analysis  # benchmarks/: shared checkpoint loading and JSON output
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("checkpoint")
+    ap = run_analysis.parser(__doc__)
     ap.add_argument("--sizes", type=float, nargs="+", default=[0.05, 0.1, 0.2, 0.4])
     ap.add_argument("--iterations", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=None, help="JSON path (default: next to the checkpoint)")
     args = ap.parse_args()
 
-    from cio_jax.cli.common import configure_jax
-
-    configure_jax(True, "~/.cache/cio_jax/jit")
+    _, setup, _, state, _ = run_analysis.load(args)  # JAX configured before it is imported
     import jax
     import jax.numpy as jnp
     import numpy as np
 
     from cio_jax import coupling, evaluate, goal_tangents, outer, solver
-    from cio_jax.cli.train import load_run
 
-    _, setup, _, state, _ = load_run(args.checkpoint)
     ch, prob = setup.ch, setup.problem
     axes = outer.PARAM_AXES
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), setup.config.alpha)
@@ -93,9 +86,7 @@ def main():
               f"{fd['linear']:.3f}, re-solved {fd['resolved']:.3f} m; action change error / re-solved change "
               f"{row['action_change_error_ratio_median']:.2f}; |a_lin − a| / |a| "
               f"{row['linear_action_change_relative_median']:.3f} ({time.perf_counter() - t0:.0f} s)", flush=True)
-    out = pathlib.Path(args.out) if args.out else pathlib.Path(args.checkpoint).parent / "goal_tangent_accuracy.json"
-    out.write_text(json.dumps({"checkpoint": args.checkpoint, "iterations": args.iterations, "rows": rows}, indent=1))
-    print(f"wrote {out}")
+    run_analysis.write(args, "goal_tangent_accuracy.json", {"checkpoint": args.checkpoint, "iterations": args.iterations, "rows": rows})
 
 
 if __name__ == "__main__":

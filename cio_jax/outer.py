@@ -372,12 +372,11 @@ def _fit(setup: Setup, state: TrainState, x, params, lin, key):
             gains = _gains(setup, state, x, params, lambda: _gain_factors(setup, x, params, lin))
             return gains, _regress(setup, state, clean, params, gains, key)
         k_reg, k_goal = jax.random.split(key)
-        gauss_newton = _gauss_newton_goal_tangents(setup.config)
-        lin_x = _linearize(setup, x, params) if gauss_newton and lin is None else lin
+        # one linearisation at x serves both factors (and Jᵀ∂r/∂g, Gauss–Newton tangents)
+        lin_x = _linearize(setup, x, params) if lin is None else lin
         factors = _factors(setup, x, params, lin_x)
         gains = _gains(setup, state, x, params, lambda: _gain_factors(setup, x, params, lin_x, factors))
-        extra = _goal_tangent_samples(setup, x, params, factors, k_goal,
-                                      lin_x.parameter_jacobian if gauss_newton else None)
+        extra = _goal_tangent_samples(setup, x, params, factors, k_goal, lin_x.parameter_jacobian)
         return gains, _regress(setup, state, clean, params, gains, k_reg, extra)
 
     if setup.config.fit_warmup is None:

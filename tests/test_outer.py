@@ -173,3 +173,32 @@ def test_alpha_ramp(setup):
     for bad, field in (({"alpha_ramp": -1}, "alpha_ramp"), ({"alpha_ramp_start": 0.0}, "alpha_ramp_start")):
         with pytest.raises(ValueError, match=field):
             dataclasses.replace(base.config, **bad).validate()
+
+
+def test_causal_gains_outer_step_compiles_once(setup):
+    """causal_gains = true through the compiled outer step: one trace over 3 steps, finite
+    metrics; during warm-up (α = 0) the trajectories do not depend on the gains, so at the
+    first fitted step both runs linearise the same X and the causal gains equal the paper's
+    at t = 0 (nothing before the window to fix; 1e-8, float64 round-off of two different
+    factorisations) and differ later (the past is fixed there)."""
+    import dataclasses
+
+    base = setup["setup"]
+    s = outer.make_setup(base.ch, dataclasses.replace(base.config, causal_gains=True), base.segments)
+    traces = []
+
+    def counted(state, key):
+        traces.append(1)
+        return outer.outer_step(s, state, key)
+
+    step = jax.jit(counted)
+    rows = []
+    final = training.train(step, setup["state0"], SEED, 3, lambda st, row: rows.append(row))
+    assert len(traces) == 1 and step._cache_size() == 1
+    assert int(final.iteration) == 3
+    assert all(np.isfinite(v) for r in rows for v in r.values() if v is not None)
+    causal = np.asarray(training.train(step, setup["state0"], SEED, 2).gains)
+    paper = np.asarray(training.train(setup["step"], setup["state0"], SEED, 2).gains)
+    assert np.any(paper != 0.0)
+    np.testing.assert_allclose(causal[:, 0], paper[:, 0], atol=1e-8 * np.max(np.abs(paper)))
+    assert np.max(np.abs(causal[:, 1:] - paper[:, 1:])) > 1e-3 * np.max(np.abs(paper))

@@ -7,6 +7,13 @@ are live); the numbers are the medians of `--repeats` calls ended by
 `jax.block_until_ready`, each part's compile time reported apart.
 
     python benchmarks/outer_step_parts.py --repeats 5 -- experiment=swimmer
+
+With `--variants`, only the whole outer step is timed, for the base overrides and for each
+variant (a quoted list of further overrides), in the same process, with each variant's
+median as a ratio to the base's:
+
+    python benchmarks/outer_step_parts.py --repeats 5 --variants "outer.goal_tangents=0.15" \
+        "outer.goal_tangents=0.15 outer.goal_tangent_derivative=gauss_newton" -- experiment=swimmer
 """
 
 from __future__ import annotations
@@ -22,15 +29,40 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", default="benchmarks/results/outer_step_parts.json")
+    ap.add_argument("--variants", nargs="+", default=None,
+                    help="time only the whole step, for the base and each of these override lists")
     ap.add_argument("overrides", nargs="*", help="cio-train overrides, e.g. experiment=swimmer n_trials=16")
     args = ap.parse_args()
+    if args.variants:
+        return compare_variants(args)
 
+    from cio_jax import outer
+
+    setup, state, params, key = coupled_inputs(list(args.overrides))
+
+    parts = {
+        "outer_step": (lambda st, p, k: outer.outer_step(setup, st, k), ()),
+        "to_iterations": (lambda st, p, k: outer._optimise(setup, st.x, st.mu, p, None), ()),
+        "gains": (lambda st, p, k: outer._gains(setup, st, st.x, p, lambda: outer._factors(setup, st.x, p, None)), ()),
+        "regression": (lambda st, p, k: outer._regress(setup, st, outer._samples(setup, st.x, p), p, st.gains, k), ()),
+    }
+    rows = {name: timed(name, fn, (state, params, key), args.repeats) for name, (fn, _) in parts.items()}
+    total = rows["outer_step"]["median_s"]
+    for name in ("to_iterations", "gains", "regression"):
+        rows[name]["fraction_of_step"] = rows[name]["median_s"] / total
+    out = {"overrides": list(args.overrides), "n_segments": int(state.mu.shape[0]),
+           "samples_per_pass": int(state.mu.shape[0]) * setup.config.horizon, "parts": rows}
+    write(args.out, out)
+
+
+def coupled_inputs(overrides):
+    """(setup, state at iteration = warmup, task params, key) of cio-train's config."""
     from hydra import compose, initialize_config_dir
 
     from cio_jax.cli.common import CONFIG_DIR, configure_jax
 
     with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        cfg = compose(config_name="train", overrides=list(args.overrides))
+        cfg = compose(config_name="train", overrides=overrides)
     configure_jax(cfg.x64, None)
     import jax
     import jax.numpy as jnp
@@ -44,35 +76,45 @@ def main():
     key = jax.random.PRNGKey(1)
     alpha = outer.coupling_weight(setup, state.iteration)
     params = jax.jit(lambda st, k: outer.task_params(setup, st, k, alpha))(state, key)
+    return setup, state, params, key
 
-    parts = {
-        "outer_step": (lambda st, p, k: outer.outer_step(setup, st, k), ()),
-        "to_iterations": (lambda st, p, k: outer._optimise(setup, st.x, st.mu, p, None), ()),
-        "gains": (lambda st, p, k: outer._gains(setup, st, st.x, p, lambda: outer._factors(setup, st.x, p, None)), ()),
-        "regression": (lambda st, p, k: outer._regress(setup, st, outer._samples(setup, st.x, p), p, st.gains, k), ()),
-    }
-    rows = {}
-    for name, (fn, _) in parts.items():
-        f = jax.jit(fn)
+
+def timed(name, fn, inputs, repeats):
+    """Compile time apart, then the median of `repeats` calls ended by block_until_ready."""
+    import jax
+
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*inputs).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(*inputs))
+    times = []
+    for _ in range(repeats):
         t0 = time.perf_counter()
-        compiled = f.lower(state, params, key).compile()
-        compile_s = time.perf_counter() - t0
-        jax.block_until_ready(compiled(state, params, key))
-        times = []
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            jax.block_until_ready(compiled(state, params, key))
-            times.append(time.perf_counter() - t0)
-        rows[name] = {"compile_s": compile_s, "median_s": statistics.median(times)}
-        print(f"{name:14s} compile {compile_s:7.1f} s   run {rows[name]['median_s']:.3f} s (median of {args.repeats})",
-              flush=True)
-    total = rows["outer_step"]["median_s"]
-    for name in ("to_iterations", "gains", "regression"):
-        rows[name]["fraction_of_step"] = rows[name]["median_s"] / total
-    out = {"overrides": list(args.overrides), "n_segments": int(state.mu.shape[0]),
-           "samples_per_pass": int(state.mu.shape[0]) * setup.config.horizon, "parts": rows}
-    pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    pathlib.Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
+        jax.block_until_ready(compiled(*inputs))
+        times.append(time.perf_counter() - t0)
+    row = {"compile_s": compile_s, "median_s": statistics.median(times)}
+    print(f"{name:14s} compile {compile_s:7.1f} s   run {row['median_s']:.3f} s (median of {repeats})", flush=True)
+    return row
+
+
+def compare_variants(args):
+    from cio_jax import outer
+
+    rows = {}
+    for variant in [""] + list(args.variants):
+        overrides = list(args.overrides) + variant.split()
+        setup, state, params, key = coupled_inputs(overrides)
+        rows[variant or "base"] = timed(variant or "base", lambda st, k: outer.outer_step(setup, st, k),
+                                        (state, key), args.repeats)
+    base = rows["base"]["median_s"]
+    for row in rows.values():
+        row["ratio_to_base"] = row["median_s"] / base
+    write(args.out, {"overrides": list(args.overrides), "n_segments": int(state.mu.shape[0]), "variants": rows})
+
+
+def write(path, out):
+    pathlib.Path(path).parent.mkdir(parents=True, exist_ok=True)
+    pathlib.Path(path).write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps(out, indent=2))
 
 

@@ -18,6 +18,17 @@ T = 5
 SEED = 3
 
 
+def counted_step(s):
+    """The jitted outer step of setup `s` and the list it appends to on every trace."""
+    traces = []
+
+    def counted(state, key):
+        traces.append(1)
+        return outer.outer_step(s, state, key)
+
+    return jax.jit(counted), traces
+
+
 @pytest.fixture(scope="module")
 def setup(hopper):
     cfg = outer.OuterConfig(horizon=T, n_memory=1, to_iterations=1, warmup=2, fit_warmup=1,
@@ -25,13 +36,7 @@ def setup(hopper):
                             regression=regression.RegressionConfig(learning_rate=1e-3, batch_size=8, epochs=1))
     segs = segments.make_segments(hopper, jax.random.PRNGKey(0), 2, 1, T, distance=0.3)
     s = outer.make_setup(hopper, cfg, segs)
-    traces = []
-
-    def counted(state, key):
-        traces.append(1)
-        return outer.outer_step(s, state, key)
-
-    step = jax.jit(counted)
+    step, traces = counted_step(s)
     state0 = outer.init_state(s, jax.random.PRNGKey(1))
     return dict(setup=s, step=step, traces=traces, state0=state0)
 
@@ -117,13 +122,7 @@ def test_simultaneous_order_compiles_once_and_resumes(setup, tmp_path):
     base = setup["setup"]
     s = outer.make_setup(base.ch, dataclasses.replace(base.config, order="simultaneous", gains_every=2),
                          base.segments)
-    traces = []
-
-    def counted(state, key):
-        traces.append(1)
-        return outer.outer_step(s, state, key)
-
-    step = jax.jit(counted)
+    step, traces = counted_step(s)
     rows = []
     final = training.train(step, setup["state0"], SEED, 3, lambda st, row: rows.append(row))
     half = training.train(step, setup["state0"], SEED, 1)
@@ -137,7 +136,6 @@ def test_simultaneous_order_compiles_once_and_resumes(setup, tmp_path):
     assert all(np.isfinite(v) for r in rows for v in r.values() if v is not None)
     with pytest.raises(ValueError, match="order"):
         dataclasses.replace(base.config, order="random").validate()
-
 
 
 def test_fit_warmup_skips_the_early_fit(setup, uninterrupted):
@@ -185,13 +183,7 @@ def test_causal_gains_outer_step_compiles_once(setup):
 
     base = setup["setup"]
     s = outer.make_setup(base.ch, dataclasses.replace(base.config, causal_gains=True), base.segments)
-    traces = []
-
-    def counted(state, key):
-        traces.append(1)
-        return outer.outer_step(s, state, key)
-
-    step = jax.jit(counted)
+    step, traces = counted_step(s)
     rows = []
     final = training.train(step, setup["state0"], SEED, 3, lambda st, row: rows.append(row))
     assert len(traces) == 1 and step._cache_size() == 1

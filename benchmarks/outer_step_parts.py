@@ -28,31 +28,32 @@ import time
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--out", default="benchmarks/results/outer_step_parts.json")
+    ap.add_argument("--out", default=None, help="JSON path (default: benchmarks/results/outer_step_parts.json, "
+                                                "with --variants outer_step_variants.json)")
     ap.add_argument("--variants", nargs="+", default=None,
                     help="time only the whole step, for the base and each of these override lists")
     ap.add_argument("overrides", nargs="*", help="cio-train overrides, e.g. experiment=swimmer n_trials=16")
     args = ap.parse_args()
     if args.variants:
-        return compare_variants(args)
+        return compare_variants(args, args.out or "benchmarks/results/outer_step_variants.json")
 
     from cio_jax import outer
 
     setup, state, params, key = coupled_inputs(list(args.overrides))
 
     parts = {
-        "outer_step": (lambda st, p, k: outer.outer_step(setup, st, k), ()),
-        "to_iterations": (lambda st, p, k: outer._optimise(setup, st.x, st.mu, p, None), ()),
-        "gains": (lambda st, p, k: outer._gains(setup, st, st.x, p, lambda: outer._factors(setup, st.x, p, None)), ()),
-        "regression": (lambda st, p, k: outer._regress(setup, st, outer._samples(setup, st.x, p), p, st.gains, k), ()),
+        "outer_step": lambda st, p, k: outer.outer_step(setup, st, k),
+        "to_iterations": lambda st, p, k: outer._optimise(setup, st.x, st.mu, p, None),
+        "gains": lambda st, p, k: outer._gains(setup, st, st.x, p, lambda: outer._factors(setup, st.x, p, None)),
+        "regression": lambda st, p, k: outer._regress(setup, st, outer._samples(setup, st.x, p), p, st.gains, k),
     }
-    rows = {name: timed(name, fn, (state, params, key), args.repeats) for name, (fn, _) in parts.items()}
+    rows = {name: timed(name, fn, (state, params, key), args.repeats) for name, fn in parts.items()}
     total = rows["outer_step"]["median_s"]
     for name in ("to_iterations", "gains", "regression"):
         rows[name]["fraction_of_step"] = rows[name]["median_s"] / total
     out = {"overrides": list(args.overrides), "n_segments": int(state.mu.shape[0]),
            "samples_per_pass": int(state.mu.shape[0]) * setup.config.horizon, "parts": rows}
-    write(args.out, out)
+    write(args.out or "benchmarks/results/outer_step_parts.json", out)
 
 
 def coupled_inputs(overrides):
@@ -97,7 +98,7 @@ def timed(name, fn, inputs, repeats):
     return row
 
 
-def compare_variants(args):
+def compare_variants(args, out):
     from cio_jax import outer
 
     rows = {}
@@ -109,7 +110,7 @@ def compare_variants(args):
     base = rows["base"]["median_s"]
     for row in rows.values():
         row["ratio_to_base"] = row["median_s"] / base
-    write(args.out, {"overrides": list(args.overrides), "n_segments": int(state.mu.shape[0]), "variants": rows})
+    write(out, {"overrides": list(args.overrides), "n_segments": int(state.mu.shape[0]), "variants": rows})
 
 
 def write(path, out):

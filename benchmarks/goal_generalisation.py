@@ -94,8 +94,9 @@ def main():
                   "success_rate": float(np.mean(d <= args.radius))}
     print(f"random goals: final distance median {random_row['final_distance_median']:.3f} m, within "
           f"{args.radius} m {random_row['success_rate']:.2f}", flush=True)
-    run_analysis.write(args, "goal_generalisation.json", {"checkpoint": args.checkpoint, "n_trials": int(len(trial)), "horizon": T,
-                               "radius": args.radius, "offsets": rows, "random_goals": random_row})
+    result = {"checkpoint": args.checkpoint, "n_trials": int(len(trial)), "horizon": T, "radius": args.radius,
+              "offsets": rows, "random_goals": random_row}
+    run_analysis.write(args, "goal_generalisation.json", result)
 
 
 if __name__ == "__main__":

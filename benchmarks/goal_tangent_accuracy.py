@@ -86,7 +86,8 @@ def main():
               f"{fd['linear']:.3f}, re-solved {fd['resolved']:.3f} m; action change error / re-solved change "
               f"{row['action_change_error_ratio_median']:.2f}; |a_lin − a| / |a| "
               f"{row['linear_action_change_relative_median']:.3f} ({time.perf_counter() - t0:.0f} s)", flush=True)
-    run_analysis.write(args, "goal_tangent_accuracy.json", {"checkpoint": args.checkpoint, "iterations": args.iterations, "rows": rows})
+    result = {"checkpoint": args.checkpoint, "iterations": args.iterations, "rows": rows}
+    run_analysis.write(args, "goal_tangent_accuracy.json", result)
 
 
 if __name__ == "__main__":

@@ -27,6 +27,10 @@ linearisation at X̄ serves the gains and the first LM iteration (one Jacobian p
 outer step fewer). Measured: fine on the biped; on the swimmer its coupling cost grew
 instead of falling (README).
 
+`goal_sweep` = ω > 0 (degrees per outer step): from `goal_sweep_start` on (default the
+first fitted step) every segment's goal turns about its own axis, and the warm-started
+trajectories follow it (`segments_at`, goal_sweep.py): a continuum of goals instead of N.
+
 `policy_branch_steps` = k > 0: once coupled, a branched segment starts where the policy gets
 in k steps from its parent's trajectory instead of on it (`policy_branches.py`, DAgger-style).
 
@@ -49,7 +53,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from cio_jax import coupling, execute, gains as gains_lib, goal_tangents, observation, policy as policy_lib
+from cio_jax import coupling, execute, gains as gains_lib, goal_sweep, goal_tangents, observation, policy as policy_lib
 from cio_jax import policy_branches
 from cio_jax import problem as problem_lib
 from cio_jax import regression, segments as segments_lib, solver, symmetry, trajectory
@@ -85,6 +89,9 @@ class OuterConfig:
     goal_tangent_draws: int = 1  # δ per task and outer step
     goal_tangent_derivative: str = "exact"  # ∂_g∇C: "exact" (forward over reverse, per δ) or
     #                                         "gauss_newton" (Jᵀ∂r/∂g from the Jacobian pass: cheap)
+    goal_sweep: float = 0.0  # ω > 0 (degrees per outer step): every goal turns about its own axis
+    #                          from step `goal_sweep_start` on (goal_sweep.py); 0 = fixed goals
+    goal_sweep_start: int | None = None  # k₀ (None: the first fitted step, `fit_start`)
     mu0: float = 1e-2
     continuation_start: float = 1.0  # physics scale at LM iteration 0 (cio-optimize's continuation)
     continuation_ramp: int = 0  # LM iterations (outer steps × to_iterations) to reach scale 1
@@ -107,7 +114,7 @@ class OuterConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):
                 raise ValueError(f"{name}: must be an integer >= 0, got {v!r}")
-        for name in ("alpha", "eta", "sensor_noise", "goal_tangents"):
+        for name in ("alpha", "eta", "sensor_noise", "goal_tangents", "goal_sweep"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)}")
         if not self.lam > 0:
@@ -115,6 +122,10 @@ class OuterConfig:
         if self.fit_warmup is not None and not (isinstance(self.fit_warmup, int) and self.fit_warmup >= 1):
             raise ValueError(f"fit_warmup: must be null (fit in every warm-up step) or an integer >= 1 (the "
                              f"normaliser is set from the data of the warm-up's fitted steps), got {self.fit_warmup!r}")
+        if self.goal_sweep_start is not None and not (isinstance(self.goal_sweep_start, int)
+                                                      and self.goal_sweep_start >= 0):
+            raise ValueError(f"goal_sweep_start: must be null (the first fitted step) or an integer >= 0, "
+                             f"got {self.goal_sweep_start!r}")
         if self.goal_tangent_derivative not in ("exact", "gauss_newton"):
             raise ValueError(f"goal_tangent_derivative: must be 'exact' or 'gauss_newton', "
                              f"got {self.goal_tangent_derivative!r}")
@@ -168,6 +179,8 @@ def make_setup(ch: Character, config: OuterConfig, segments: Segments,
     config.validate()
     weights.validate()
     execution.validate()
+    if config.goal_sweep and segments.sweep_axis is None:
+        raise ValueError("goal_sweep: needs the segments' sweep_axis (segments.make_segments draws it), got None")
     base = problem_lib.make_problem(ch, config.horizon, config.n_memory)
     mirrors = symmetry.mirror_group(ch, config.mirror, config.n_memory)
     return Setup(ch, config, coupling.augmented_problem(base, ch, config.policy), segments, weights, mirrors,
@@ -193,10 +206,11 @@ def task_params(setup: Setup, state: TrainState, key, alpha):
     ds, _ = setup.sizes
     n = state.mu.shape[0]
     dtype = state.mu.dtype
-    tasks, ptask = segments_lib.initial_states(ch, setup.segments, state.x, cfg.n_memory, dtype)
+    segments = segments_at(setup, state.iteration)
+    tasks, ptask = segments_lib.initial_states(ch, segments, state.x, cfg.n_memory, dtype)
     if cfg.policy_branch_steps:
         moved = lambda: policy_branches.policy_starts(ch, cfg.policy, setup.execution, setup.weights, state.policy,
-                                                      setup.segments, state.x, tasks, ptask, cfg.policy_branch_steps)
+                                                      segments, state.x, tasks, ptask, cfg.policy_branch_steps)
         tasks, ptask = jax.lax.cond(_coupled(setup, state.iteration), moved, lambda: (tasks, ptask))
     noise = cfg.sensor_noise * jax.random.normal(key, (n, cfg.horizon, ds), dtype)
     lm_iteration = state.iteration * cfg.to_iterations
@@ -220,6 +234,17 @@ def _coupled(setup: Setup, iteration) -> jax.Array:
 def fit_start(config: OuterConfig) -> int:
     """The first outer step that computes gains and regresses."""
     return 0 if config.fit_warmup is None else max(config.warmup - config.fit_warmup, 0)
+
+
+def segments_at(setup: Setup, iteration) -> Segments:
+    """The segments of outer step `iteration`: `setup.segments` with their goal offsets
+    turned by the goal sweep (goal_sweep.py), or unchanged when it is off."""
+    cfg, segs = setup.config, setup.segments
+    if not cfg.goal_sweep:
+        return segs
+    start = fit_start(cfg) if cfg.goal_sweep_start is None else cfg.goal_sweep_start
+    angle = goal_sweep.sweep_angle(iteration, cfg.goal_sweep, start).astype(segs.offset.dtype)
+    return segs._replace(offset=goal_sweep.rotate(segs.offset, segs.sweep_axis, angle))
 
 
 def coupling_weight(setup: Setup, iteration) -> jax.Array:

@@ -10,7 +10,10 @@ parent's trajectory changes. `initial_states` re-derives every segment's initial
 and goal from the current trajectories; called at the start of every outer step (a
 child sees its parent's trajectory of the previous step).
 
-Shapes: parent [N] (−1 for trial roots), branch_step [N], offset [N, 3], heading_offset [N].
+`sweep_axis` is each offset's axis of rotation under `outer.goal_sweep` (goal_sweep.py).
+
+Shapes: parent [N] (−1 for trial roots), branch_step [N], offset [N, 3], heading_offset [N],
+sweep_axis [N, 3].
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax import configuration, costs, physics, tasks
+from cio_jax import configuration, costs, goal_sweep, physics, tasks
 from cio_jax.character import Character
 from cio_jax.coupling import PolicyTask
 from cio_jax.trajectory import Trajectory
@@ -32,6 +35,7 @@ class Segments(NamedTuple):
     branch_step: jax.Array  # [N] int32
     offset: jax.Array  # [N, 3] goal − start
     heading_offset: jax.Array  # [N] goal heading − travel direction (rad)
+    sweep_axis: jax.Array | None = None  # [N, 3] unit, ⊥ offset (goal_sweep.py)
 
 
 def make_segments(ch: Character, key, n_trials: int, n_branches: int, horizon: int,
@@ -54,7 +58,8 @@ def make_segments(ch: Character, key, n_trials: int, n_branches: int, horizon: i
     parent = np.where(depth == 0, -1, np.arange(n) - 1).astype(np.int32)
     step = jax.random.randint(k_step, (n,), 1, max(horizon, 2))
     step = jnp.where(depth == 0, 0, step).astype(jnp.int32)
-    return Segments(jnp.asarray(parent), step, offset, heading_offset)
+    axis = goal_sweep.sweep_axes(ch, jax.random.fold_in(key, 1), offset)  # a key apart: the draws above unchanged
+    return Segments(jnp.asarray(parent), step, offset, heading_offset, axis)
 
 
 def root_trials(segments: Segments) -> np.ndarray:

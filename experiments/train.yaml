@@ -42,6 +42,9 @@ outer:
                           #   offset δ ~ N(0, σ_g²), to first order by implicit differentiation (ours, README)
   goal_tangent_draws: 1   # δ per task and outer step
   goal_tangent_derivative: exact   # ∂_g∇C exact (forward over reverse, per δ) | gauss_newton (Jᵀ∂r/∂g, cheap)
+  goal_sweep: 0.0         # ω > 0 (degrees per outer step): every goal turns slowly about its own axis and the
+                          #   trajectories follow it, so the regression sees a continuum of goals (ours, README)
+  goal_sweep_start: null  # the outer step the sweep starts at (null: the first fitted step)
   mirror: []              # mirror planes of the character ([y] biped, [y, z] swimmer): the regression
                           #   also learns every sample's mirrored copies (symmetry.py)
   n_memory: 4             # recurrent memory units r

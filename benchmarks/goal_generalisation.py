@@ -2,7 +2,8 @@
 
 From the reference pose at rest (like a trial; optionally with cio-eval's joint noise),
 the policy alone drives the character for one horizon T toward goals at an angle
-`--offsets` (degrees) from its own trials' goal directions (each trial goal rotated about
+`--offsets` (degrees) from its own trials' goal directions (those of the checkpoint's
+last step, where `outer.goal_sweep` turns them; each trial goal rotated about
 a random axis perpendicular to it, same distance), and toward uniformly random goals.
 Reported per offset: the median final distance to the goal and the fraction within
 `--radius` m. Offset 0 is the trials' own goals; a policy that generalises degrades
@@ -49,16 +50,17 @@ def main():
     import jax.numpy as jnp
     import numpy as np
 
-    from cio_jax import evaluate, segments
+    from cio_jax import evaluate, outer, segments
 
     ch, ocfg = setup.ch, setup.config
     horizontal = ch.spec.goal_space == "horizontal"
     T = ocfg.horizon
     q0 = np.asarray(ch.reference_qpos)
     start = evaluate._root_positions(ch, q0[None, None])[0, 0]
-    # the trials: the root segments (they start from the reference pose); goal = start + offset
+    # the trials: the root segments (they start from the reference pose); goal = start + offset,
+    # the offsets of the checkpoint's last step (turned there by outer.goal_sweep, if on)
     trial = segments.root_trials(setup.segments)
-    trial_dirs = np.asarray(setup.segments.offset)[trial]
+    trial_dirs = np.asarray(outer.segments_at(setup, state.iteration).offset)[trial]
     rng = np.random.default_rng(args.seed)
     rollout = evaluate.rollout_function(ch, ocfg.policy, ecfg, ocfg.n_memory)
     free = int(ch.mj_model.jnt_qposadr[ch.mj_model.dof_jntid[ch.root_dofs[0]]])

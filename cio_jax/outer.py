@@ -12,7 +12,8 @@
        and over their mirrored copies when `mirror` names planes (`symmetry.py`); with
        `goal_tangents = σ_g` > 0 also over every task moved to `goal_tangent_draws` random
        goals g + δ, δ ~ N(0, σ_g²), to first order (`goal_tangents.py`, from the gains'
-       factor of JᵀJ)
+       factor of JᵀJ); with `replay = R` > 0 every minibatch also replays as many samples
+       of the last R passes (`Replay`: what it learned of goals the sweep has left)
 
 3 and 4 (the "fit") run in every step, or with `fit_warmup = k` only from k steps before
 the coupling starts: the earlier warm-up steps are CIO alone (a `lax.cond`, so they skip
@@ -92,6 +93,8 @@ class OuterConfig:
     goal_sweep: float = 0.0  # ω > 0 (degrees per outer step): every goal turns about its own axis
     #                          from step `goal_sweep_start` on (goal_sweep.py); 0 = fixed goals
     goal_sweep_start: int | None = None  # k₀ (None: the first fitted step, `fit_start`)
+    replay: int = 0  # R > 0: the regression also replays the noisy samples of the last R fitted
+    #                  steps (half of every minibatch; `Replay`); 0 = the current samples only
     mu0: float = 1e-2
     continuation_start: float = 1.0  # physics scale at LM iteration 0 (cio-optimize's continuation)
     continuation_ramp: int = 0  # LM iterations (outer steps × to_iterations) to reach scale 1
@@ -110,7 +113,7 @@ class OuterConfig:
             raise ValueError(f"continuation_start: must be in (0, 1], got {self.continuation_start}")
         if not 0 < self.alpha_ramp_start <= 1:
             raise ValueError(f"alpha_ramp_start: must be in (0, 1], got {self.alpha_ramp_start}")
-        for name in ("n_memory", "warmup", "continuation_ramp", "policy_branch_steps", "alpha_ramp"):
+        for name in ("n_memory", "warmup", "continuation_ramp", "policy_branch_steps", "alpha_ramp", "replay"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):
                 raise ValueError(f"{name}: must be an integer >= 0, got {v!r}")
@@ -126,6 +129,9 @@ class OuterConfig:
                                                       and self.goal_sweep_start >= 0):
             raise ValueError(f"goal_sweep_start: must be null (the first fitted step) or an integer >= 0, "
                              f"got {self.goal_sweep_start!r}")
+        if self.replay and self.mirror:
+            raise ValueError(f"replay: stores the samples before mirroring, so it cannot be used with mirror="
+                             f"{list(self.mirror)}; set replay=0 or mirror=[]")
         if self.goal_tangent_derivative not in ("exact", "gauss_newton"):
             raise ValueError(f"goal_tangent_derivative: must be 'exact' or 'gauss_newton', "
                              f"got {self.goal_tangent_derivative!r}")
@@ -136,6 +142,15 @@ class OuterConfig:
         return self
 
 
+class Replay(NamedTuple):
+    """The noisy samples (s + ε, a + a_s ε) of the trajectories of the last R fitted steps,
+    a ring buffer (`replay = R`): slot count mod R is overwritten next."""
+
+    inputs: jax.Array  # [R, N·T, ds]
+    targets: jax.Array  # [R, N·T, da]
+    count: jax.Array  # [] int32: passes stored so far
+
+
 class TrainState(NamedTuple):
     iteration: jax.Array  # [] int32: outer steps done
     policy: policy_lib.Policy
@@ -143,6 +158,7 @@ class TrainState(NamedTuple):
     x: Trajectory  # [N] current trajectories X̄
     mu: jax.Array  # [N] LM damping of each task
     gains: jax.Array  # [N, T, da, ds]
+    replay: Replay | None = None  # with `replay` > 0
 
 
 class OuterMetrics(NamedTuple):
@@ -195,9 +211,14 @@ def init_state(setup: Setup, key, dtype=jnp.float64) -> TrainState:
     x = problem_lib.initial_trajectories(ch, tasks, cfg.horizon, cfg.n_memory)
     pol = policy_lib.init(cfg.policy, key, ds, da)
     opt_state = regression.optimizer(cfg.regression).init(pol.net)
+    replay = None
+    if cfg.replay:
+        m = n * cfg.horizon
+        replay = Replay(jnp.zeros((cfg.replay, m, ds), dtype), jnp.zeros((cfg.replay, m, da), dtype),
+                        jnp.zeros((), jnp.int32))
     return TrainState(
         iteration=jnp.zeros((), jnp.int32), policy=pol, opt_state=opt_state, x=x,
-        mu=jnp.full((n,), cfg.mu0, dtype), gains=jnp.zeros((n, cfg.horizon, da, ds), dtype))
+        mu=jnp.full((n,), cfg.mu0, dtype), gains=jnp.zeros((n, cfg.horizon, da, ds), dtype), replay=replay)
 
 
 def task_params(setup: Setup, state: TrainState, key, alpha):
@@ -363,13 +384,22 @@ def _goal_tangent_samples(setup: Setup, x, params, factors, key, parameter_jacob
                               jnp.concatenate([d.targets for d in drawn]))
 
 
+def _stored(replay: Replay, noisy: regression.Samples) -> Replay:
+    """`replay` with this pass's noisy samples [N·T] in its oldest slot."""
+    slot = replay.count % replay.inputs.shape[0]
+    put = lambda buf, new: jax.lax.dynamic_update_index_in_dim(buf, new, slot, 0)  # noqa: E731
+    return Replay(put(replay.inputs, noisy.inputs), put(replay.targets, noisy.targets), replay.count + 1)
+
+
 def _regress(setup: Setup, state: TrainState, clean: regression.Samples, params, gains, key,
-             extra: regression.Samples | None = None) -> regression.PassResult:
+             extra: regression.Samples | None = None) -> tuple[regression.PassResult, Replay | None]:
     """One regression pass on the noisy samples of `clean` (and of `extra`, K copies of the
     same tasks' samples, stacked, with the same ε and gains: the goal tangents) and their
-    mirrored copies."""
+    mirrored copies, with the replayed samples of earlier passes; and the replay buffer
+    with `clean`'s noisy samples stored."""
     cfg = setup.config
     s, a = clean
+    m = s.shape[0]
     noise = params.noise.reshape(s.shape)
     gains = gains.reshape(-1, *gains.shape[-2:])
     if extra is not None:
@@ -383,32 +413,40 @@ def _regress(setup: Setup, state: TrainState, clean: regression.Samples, params,
     pol = policy_lib.Policy(net=state.policy.net, norm=norm)
     noisy = regression.noisy_samples(s, a, noise, gains)
     samples = regression.Samples(*symmetry.augment(setup.mirrors, noisy.inputs, noisy.targets))
-    return regression.regression_pass(cfg.policy, cfg.regression, pol, state.opt_state, samples, key,
-                                      cfg.alpha, cfg.eta)
+    if state.replay is None:
+        return regression.regression_pass(cfg.policy, cfg.regression, pol, state.opt_state, samples, key,
+                                          cfg.alpha, cfg.eta), None
+    r = state.replay
+    slots = r.inputs.shape[0]
+    pool = regression.Samples(r.inputs.reshape(slots * m, -1), r.targets.reshape(slots * m, -1))
+    result = regression.regression_pass(cfg.policy, cfg.regression, pol, state.opt_state, samples, key,
+                                        cfg.alpha, cfg.eta, pool, jnp.minimum(r.count, slots) * m)
+    return result, _stored(r, regression.Samples(noisy.inputs[:m], noisy.targets[:m]))
 
 
 def _fit(setup: Setup, state: TrainState, x, params, lin, key):
     """Gains and one regression pass at x, or (with `fit_warmup`, early in the warm-up)
-    neither: (gains, PassResult, clean samples of x, fitted)."""
+    neither: (gains, PassResult, replay buffer, clean samples of x, fitted)."""
     clean = _samples(setup, x, params)
 
     def run():
         if not setup.config.goal_tangents:
             gains = _gains(setup, state, x, params, lambda: _gain_factors(setup, x, params, lin))
-            return gains, _regress(setup, state, clean, params, gains, key)
+            return gains, *_regress(setup, state, clean, params, gains, key)
         k_reg, k_goal = jax.random.split(key)
         # one linearisation at x serves both factors (and Jᵀ∂r/∂g, Gauss–Newton tangents)
         lin_x = _linearize(setup, x, params) if lin is None else lin
         factors = _factors(setup, x, params, lin_x)
         gains = _gains(setup, state, x, params, lambda: _gain_factors(setup, x, params, lin_x, factors))
         extra = _goal_tangent_samples(setup, x, params, factors, k_goal, lin_x.parameter_jacobian)
-        return gains, _regress(setup, state, clean, params, gains, k_reg, extra)
+        return gains, *_regress(setup, state, clean, params, gains, k_reg, extra)
 
     if setup.config.fit_warmup is None:
         return (*run(), clean, jnp.asarray(True))
     fitted = state.iteration >= fit_start(setup.config)
-    skip = lambda: (state.gains, regression.PassResult(state.policy, state.opt_state,
-                                                       jnp.zeros((), state.mu.dtype)))  # loss: trajectory precision
+    skip = lambda: (state.gains, regression.PassResult(state.policy, state.opt_state,  # noqa: E731
+                                                       jnp.zeros((), state.mu.dtype)),  # loss: trajectory precision
+                    state.replay)
     return (*jax.lax.cond(fitted, run, skip), clean, fitted)
 
 
@@ -423,18 +461,18 @@ def outer_step(setup: Setup, state: TrainState, key) -> tuple[TrainState, OuterM
         # gains and regression at X̄, TO against θ̄: one linearisation at X̄ serves the gains
         # and the first LM iteration
         lin = _linearize(setup, state.x, params)
-        new_gains, reg, clean, fitted = _fit(setup, state, state.x, params, lin, k_reg)
+        new_gains, reg, replay, clean, fitted = _fit(setup, state, state.x, params, lin, k_reg)
         st = _optimise(setup, state.x, state.mu, params, lin)
     else:  # sequential: TO, then gains and regression at the new trajectories
         st = _optimise(setup, state.x, state.mu, params, None)
-        new_gains, reg, clean, fitted = _fit(setup, state, st.x, params, None, k_reg)
+        new_gains, reg, replay, clean, fitted = _fit(setup, state, st.x, params, None, k_reg)
     x = st.x
 
     terms = jax.vmap(lambda xi, p: solver.term_costs(prob, xi, p), in_axes=(0, PARAM_AXES))(x, params)
     coupling_cost = sum(terms[k] for k in ("policy", "policy_start") if k in terms)
     extra = coupling_cost + terms["proximal"] + terms.get("initial_memory", 0.0)
     new_state = TrainState(iteration=state.iteration + 1, policy=reg.policy, opt_state=reg.opt_state,
-                           x=x, mu=st.mu, gains=new_gains)
+                           x=x, mu=st.mu, gains=new_gains, replay=replay)
     metrics = OuterMetrics(
         iteration=state.iteration, cost=st.cost, cio_cost=st.cost - extra, coupling_cost=coupling_cost,
         train_error=regression.error(cfg.policy, reg.policy, clean), regression_loss=reg.loss,

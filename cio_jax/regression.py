@@ -9,6 +9,11 @@ over a fresh random permutation of all M samples (⌊M / B⌋ minibatches of siz
 with fresh hidden-layer noise γ_i (std σ_γ) per minibatch and θ̄ the weights at the start of
 the pass. Only the network is trained; the normaliser stays fixed.
 
+With a replay `pool` (the noisy samples of earlier passes, `outer.replay`: what the network
+learned of goals the trajectories have left behind under `outer.goal_sweep`), every
+minibatch of B current samples is joined by B drawn uniformly from the pool's valid rows,
+and the mean runs over all 2B (the pool's half weighs 0 while it is empty).
+
 METHOD says "a single pass" per outer step, but the paper's totals (about 200 outer
 iterations, about 10000 network epochs) are 50 epochs per outer step; `epochs` sets it
 (default 20: on a trained swimmer's samples one pass at learning rate 1e-3 raised the
@@ -60,10 +65,13 @@ def noisy_samples(states, actions, noise, gains) -> Samples:
 
 
 def loss(pconfig: policy_lib.PolicyConfig, net, norm, batch: Samples, hidden_noise, alpha,
-         eta=0.0, anchor=None) -> jax.Array:
+         eta=0.0, anchor=None, weights=None) -> jax.Array:
+    """The pass's loss on one minibatch; `weights` [B] (None: all 1) weigh its samples'
+    squared errors in a weighted mean."""
     pol = policy_lib.Policy(net=net, norm=norm)
     pred = jax.vmap(lambda s, g: policy_lib.apply(pconfig, pol, s, g))(batch.inputs, hidden_noise)
-    value = 0.5 * alpha * jnp.mean(jnp.sum((batch.targets - pred) ** 2, axis=-1))
+    sq = jnp.sum((batch.targets - pred) ** 2, axis=-1)
+    value = 0.5 * alpha * (jnp.mean(sq) if weights is None else jnp.sum(weights * sq) / jnp.sum(weights))
     if anchor is not None:
         sq = sum(jnp.sum((a - b) ** 2) for a, b in zip(jax.tree.leaves(net), jax.tree.leaves(anchor)))
         value = value + 0.5 * eta * sq
@@ -83,8 +91,11 @@ class PassResult(NamedTuple):
 
 
 def regression_pass(pconfig: policy_lib.PolicyConfig, rconfig: RegressionConfig, pol: policy_lib.Policy,
-                    opt_state, samples: Samples, key, alpha, eta) -> PassResult:
-    """`rconfig.epochs` epochs of minibatch SGD over `samples` (jit-able; sizes static)."""
+                    opt_state, samples: Samples, key, alpha, eta, pool: Samples | None = None,
+                    pool_rows=None) -> PassResult:
+    """`rconfig.epochs` epochs of minibatch SGD over `samples` (jit-able; sizes static),
+    each minibatch joined by as many drawn from the first `pool_rows` (traced) rows of
+    `pool` [P, ...] when given."""
     m = samples.inputs.shape[0]
     batch = min(rconfig.batch_size, m)
     n_batches = m // batch
@@ -97,12 +108,25 @@ def regression_pass(pconfig: policy_lib.PolicyConfig, rconfig: RegressionConfig,
     dtype = pol.norm.a_mean.dtype
     grad_fn = jax.value_and_grad(loss, argnums=1)
 
+    weights = None
+    if pool is not None:
+        # the pool's rows per minibatch: uniform over its valid rows (a key apart, so the
+        # permutations and noise are those of the pass without a pool)
+        rows = jnp.maximum(pool_rows, 1)
+        pool_idx = jax.random.randint(jax.random.fold_in(key, 1), perm.shape, 0, rows)
+        samples = Samples(*(jnp.concatenate([a, b]) for a, b in zip(samples, pool)))
+        perm = jnp.concatenate([perm, m + pool_idx], axis=1)
+        weights = jnp.concatenate([jnp.ones(batch, dtype), jnp.full((batch,), pool_rows > 0, dtype)])
+
     def step(carry, inputs):
         net, state = carry
         idx, k = inputs
         mb = jax.tree.map(lambda a: a[idx], samples)
         gamma = policy_lib.sample_hidden_noise(pconfig, k, (batch,), dtype)
-        value, grads = grad_fn(pconfig, net, pol.norm, mb, gamma, alpha, eta, anchor)
+        if pool is not None:
+            gamma = jnp.concatenate([gamma, policy_lib.sample_hidden_noise(pconfig, jax.random.fold_in(k, 1),
+                                                                           (batch,), dtype)])
+        value, grads = grad_fn(pconfig, net, pol.norm, mb, gamma, alpha, eta, anchor, weights)
         updates, state = opt.update(grads, state, net)
         return (optax.apply_updates(net, updates), state), value
 

@@ -45,6 +45,8 @@ outer:
   goal_sweep: 0.0         # ω > 0 (degrees per outer step): every goal turns slowly about its own axis and the
                           #   trajectories follow it, so the regression sees a continuum of goals (ours, README)
   goal_sweep_start: null  # the outer step the sweep starts at (null: the first fitted step)
+  replay: 0               # R > 0: every minibatch also replays as many noisy samples of the last R fitted steps
+                          #   (what the network learned of goals the sweep has left behind; ours, README)
   mirror: []              # mirror planes of the character ([y] biped, [y, z] swimmer): the regression
                           #   also learns every sample's mirrored copies (symmetry.py)
   n_memory: 4             # recurrent memory units r

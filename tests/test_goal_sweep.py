@@ -1,5 +1,6 @@
 """The goal sweep (goal_sweep.py, `outer.goal_sweep`): geometry against closed forms, the
-outer step's goals against the rotation, one compilation across a run that sweeps.
+outer step's goals against the rotation (its one compilation across a sweeping run:
+test_replay.py, whose set-up sweeps too).
 
 Tolerances: 1e-12 for float64 geometry (a few flops of round-off on unit-scale vectors).
 """
@@ -11,8 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cio_jax import goal_sweep, outer, segments, training
-from test_outer import SEED, counted_step
+from cio_jax import goal_sweep, outer, segments
 
 
 def _angle(a, b):
@@ -95,17 +95,6 @@ def test_task_goals_follow_the_sweep(swept):
     unswept = outer.task_params(s, state._replace(iteration=jnp.asarray(0)), jax.random.PRNGKey(0), 0.0)
     np.testing.assert_allclose(np.asarray(params.cost.task.goal)[roots] - np.asarray(unswept.cost.task.goal)[roots],
                                offsets[3][roots] - offsets[0][roots], atol=1e-12)
-
-
-def test_sweeping_outer_step_compiles_once(swept):
-    """The angle is a function of the traced iteration: one trace over 4 steps, finite."""
-    step, traces = counted_step(swept)
-    rows = []
-    final = training.train(step, outer.init_state(swept, jax.random.PRNGKey(1)), SEED, 4,
-                           lambda st, row: rows.append(row))
-    assert len(traces) == 1 and step._cache_size() == 1
-    assert int(final.iteration) == 4
-    assert all(np.isfinite(v) for r in rows for v in r.values() if v is not None)
 
 
 def test_bad_sweep_config_is_refused(swept, hopper):

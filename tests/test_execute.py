@@ -111,6 +111,7 @@ def test_replay_of_the_physical_action_lands_on_mujoco(biped, fall):
     assert ro.q.shape == (2, biped.nq) and float(ro.info.root_force_ratio[0]) < 1e-8
 
 
+@pytest.mark.slow  # compiles two biped replays (about a minute alone)
 def test_replay_with_feedback_is_the_replay_of_the_corrected_action(biped, fall):
     """`execute.replay(..., feedback=(s̄, a_s))` commands ā + a_s (s − s̄) with the sensed s:
     one step from a state whose s is s̄ + Δ equals the open-loop replay of ā + a_s Δ (the

@@ -114,6 +114,7 @@ def test_gains_every_reuses_between_recomputes(setup):
         dataclasses.replace(base.config, gains_every=0).validate()
 
 
+@pytest.mark.slow  # compiles another outer step (about 40 s alone)
 def test_simultaneous_order_compiles_once_and_resumes(setup, tmp_path):
     """order='simultaneous' (one shared linearisation): one trace across steps and a
     bit-identical resume, as the default order."""
@@ -173,6 +174,7 @@ def test_alpha_ramp(setup):
             dataclasses.replace(base.config, **bad).validate()
 
 
+@pytest.mark.slow  # compiles another outer step (about 40 s alone)
 def test_causal_gains_outer_step_compiles_once(setup):
     """causal_gains = true through the compiled outer step: one trace over 3 steps, finite
     metrics; during warm-up (α = 0) the trajectories do not depend on the gains, so at the

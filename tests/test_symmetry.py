@@ -177,7 +177,7 @@ def _regressed_normaliser(ch, planes):
                          r=jnp.asarray(rng.normal(size=state.x.r.shape)))
     params = outer.task_params(setup, state, jax.random.PRNGKey(2), 0.0)
     clean = outer._samples(setup, x, params)
-    reg = jax.jit(lambda: outer._regress(setup, state, clean, params, state.gains, jax.random.PRNGKey(3)))()
+    reg, _ = jax.jit(lambda: outer._regress(setup, state, clean, params, state.gains, jax.random.PRNGKey(3)))()
     return reg.policy.norm, clean, symmetry.mirror_group(ch, ("y", "z"), 1)
 
 

@@ -10,9 +10,11 @@ at ω per outer step,
 
 so it stays `distance` away and sweeps a great circle (walkers: u_i = ±z, a circle in
 the ground plane; the heading keeps its offset from the travel direction). The warm-started
-trajectories follow it: a goal that moves ω·|o| per step (0.035 m at 2° and 1 m) is
-re-converged by the outer step's LM iterations, as a continuation in the goal, so over a
-run the regression sees a continuum of goal directions instead of N.
+trajectories follow it, as a continuation in the goal, so over a run the regression sees a
+continuum of goal directions instead of N — if the outer step's LM iterations re-converge
+a goal that moves ω·|o| per step: on the swimmer they did at 0.5° (0.009 m a step at 1 m),
+not at 2° (README). Measured there, it did not make the policy generalise (README), so it
+is off by default.
 
 Shapes: N segments; offsets and axes [N, 3]; the angle a scalar (rad).
 """

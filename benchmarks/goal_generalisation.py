@@ -2,9 +2,9 @@
 
 From the reference pose at rest (like a trial; optionally with cio-eval's joint noise),
 the policy alone drives the character for one horizon T toward goals at an angle
-`--offsets` (degrees) from its own trials' goal directions (those of the checkpoint's
-last step, where `outer.goal_sweep` turns them; each trial goal rotated about
-a random axis perpendicular to it, same distance), and toward uniformly random goals.
+`--offsets` (degrees) from its own trials' goal directions (each trial goal, as of the
+checkpoint's last step if `outer.goal_sweep` turned it, rotated about a random axis
+perpendicular to it, same distance), and toward uniformly random goals.
 Reported per offset: the median final distance to the goal and the fraction within
 `--radius` m. Offset 0 is the trials' own goals; a policy that generalises degrades
 slowly with the offset, one that memorised its trials falls to the random-goal level

@@ -108,22 +108,21 @@ def regression_pass(pconfig: policy_lib.PolicyConfig, rconfig: RegressionConfig,
     dtype = pol.norm.a_mean.dtype
     grad_fn = jax.value_and_grad(loss, argnums=1)
 
-    weights = None
+    weights = pool_idx = None
     if pool is not None:
         # the pool's rows per minibatch: uniform over its valid rows (a key apart, so the
-        # permutations and noise are those of the pass without a pool)
-        rows = jnp.maximum(pool_rows, 1)
-        pool_idx = jax.random.randint(jax.random.fold_in(key, 1), perm.shape, 0, rows)
-        samples = Samples(*(jnp.concatenate([a, b]) for a, b in zip(samples, pool)))
-        perm = jnp.concatenate([perm, m + pool_idx], axis=1)
+        # permutations and noise are those of the pass without a pool); indexed in place,
+        # so the pool is never copied
+        pool_idx = jax.random.randint(jax.random.fold_in(key, 1), perm.shape, 0, jnp.maximum(pool_rows, 1))
         weights = jnp.concatenate([jnp.ones(batch, dtype), jnp.full((batch,), pool_rows > 0, dtype)])
 
     def step(carry, inputs):
         net, state = carry
-        idx, k = inputs
+        idx, j, k = inputs
         mb = jax.tree.map(lambda a: a[idx], samples)
         gamma = policy_lib.sample_hidden_noise(pconfig, k, (batch,), dtype)
         if pool is not None:
+            mb = Samples(*(jnp.concatenate([c, p[j]]) for c, p in zip(mb, pool)))
             gamma = jnp.concatenate([gamma, policy_lib.sample_hidden_noise(pconfig, jax.random.fold_in(k, 1),
                                                                            (batch,), dtype)])
         value, grads = grad_fn(pconfig, net, pol.norm, mb, gamma, alpha, eta, anchor, weights)
@@ -131,5 +130,5 @@ def regression_pass(pconfig: policy_lib.PolicyConfig, rconfig: RegressionConfig,
         return (optax.apply_updates(net, updates), state), value
 
     keys = jax.random.split(k_noise, rconfig.epochs * n_batches)
-    (net, opt_state), values = jax.lax.scan(step, (pol.net, opt_state), (perm, keys))
+    (net, opt_state), values = jax.lax.scan(step, (pol.net, opt_state), (perm, pool_idx, keys))
     return PassResult(policy_lib.Policy(net=net, norm=pol.norm), opt_state, jnp.mean(values))

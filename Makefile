@@ -4,7 +4,7 @@ PY      := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed-$(shell cat requirements.lock pyproject.toml | md5sum | cut -c1-8)
 export MUJOCO_GL ?= egl
 
-.PHONY: install sysdeps demo demo-optimize demo-swimmer test test-slow bench clean
+.PHONY: install sysdeps demo demo-optimize demo-swimmer test test-slow lint bench clean
 
 # Offscreen rendering needs EGL (Mesa): install the Debian packages if the library is missing.
 sysdeps:
@@ -23,18 +23,16 @@ $(STAMP): requirements.lock pyproject.toml
 
 install: sysdeps $(STAMP)
 
-# Small default: train a small swimmer policy end to end (4 trials x 2 segments, 2x64 network,
-# mirrored samples), then evaluate it on 8 held-out rollouts with a goal jump and write their
-# video -> runs/demo/. The swimmer, because its outer step compiles in half the biped's time
-# (README); `make demo DEMO_EXPERIMENT=biped` trains the biped the same way.
+# Small default: train a small swimmer policy end to end (4 trials x 2 segments, 2x64 network),
+# then evaluate it on 8 held-out rollouts with a goal jump and write their video -> runs/demo/.
+# The swimmer, because its outer step compiles in half the biped's time;
+# `make demo DEMO_EXPERIMENT=biped` trains the biped the same way.
 DEMO_EXPERIMENT ?= swimmer
-DEMO_MIRROR_swimmer := [y,z]
-DEMO_MIRROR_biped := [y]
 demo: install
 	$(VENV)/bin/cio-train experiment=$(DEMO_EXPERIMENT) n_trials=4 n_branches=1 outer_iterations=80 outer.warmup=50 \
-	  outer.fit_warmup=10 policy.hidden=64 policy.layers=2 'outer.mirror=$(DEMO_MIRROR_$(DEMO_EXPERIMENT))' regression.epochs=5 \
+	  outer.fit_warmup=10 policy.hidden=64 policy.layers=2 regression.epochs=5 \
 	  checkpoint_every=20 hydra.run.dir=runs/demo/train
-	$(VENV)/bin/cio-eval checkpoint=runs/demo/train/checkpoint.pkl n_rollouts=8 n_reference=2 \
+	$(VENV)/bin/cio-eval checkpoint=runs/demo/train/checkpoint.msgpack n_rollouts=8 n_reference=2 \
 	  reference_iterations=150 curve_checkpoints=3 training_tasks=false hydra.run.dir=runs/demo/eval
 
 # Trajectory optimisation only: 4 biped tasks, video into runs/demo-optimize/.
@@ -49,6 +47,9 @@ test: install
 
 test-slow: install
 	$(PY) -m pytest -q -m slow
+
+lint: install
+	$(VENV)/bin/ruff check .
 
 bench: install
 	$(PY) benchmarks/bench_iteration.py

@@ -113,9 +113,10 @@ def run_case(ch, N, T, args, cache_dir):
     import jax.numpy as jnp
     import numpy as np
 
-    from cio_jax import problem, tasks
-    from cio_jax.costs import CostWeights, TaskData
-    from cio_jax.trajectory import Trajectory
+    from cio_jax.cio import problem
+    from cio_jax.cio import tasks
+    from cio_jax.cio.costs import CostWeights, TaskData
+    from cio_jax.model.trajectory import Trajectory
 
     import reference_c_fd as ref
 
@@ -271,8 +272,8 @@ def main(argv=None):
 
     cache_dir = _configure(not args.no_cache)
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-    from cio_jax.character import load_character
-    from cio_jax.characters import spec_by_name
+    from cio_jax.model.character import load_character
+    from cio_jax.model.characters import spec_by_name
 
     ch = load_character(spec_by_name(args.character))
     Ns, Ts = GRIDS[args.grid]

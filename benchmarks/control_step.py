@@ -8,7 +8,7 @@ cio-eval's seed; and, over `--steps` steps of one rollout with k iterations, the
 final residual ½‖r‖² of the T = 1 problem and the median tracking error ‖a − π(s)‖, so a
 faster setting is judged by what it gives up. Prints a table and writes JSON.
 
-    python benchmarks/control_step.py runs/train_biped_v3/checkpoint.pkl --iterations 4 3 2
+    python benchmarks/control_step.py runs/train_biped_v3/checkpoint.msgpack --iterations 4 3 2
 """
 
 from __future__ import annotations
@@ -30,14 +30,15 @@ def main():
     ap.add_argument("--out", default="benchmarks/results/control_step.json")
     args = ap.parse_args()
 
-    from cio_jax.cli.common import configure_jax
+    from cio_jax.config.runtime import configure_jax
 
     configure_jax(True, None)
     import jax
     import numpy as np
 
-    from cio_jax import evaluate, execute
-    from cio_jax.cli.train import load_run
+    from cio_jax.evaluation import evaluate
+    from cio_jax.execution import execute
+    from cio_jax.config.build import load_run
 
     cfg, setup, ecfg0, state, _ = load_run(args.checkpoint)
     ch, ocfg = setup.ch, setup.config

@@ -4,13 +4,13 @@ On a trained run's final trajectories (its training segments' own starts and goa
 T = 1 execution is fed (a) the policy, (b) the trajectories' own actions ā open loop, and
 (c) those actions in closed loop through the feedback gains, ā + a_s (s − s̄) — the gains
 the regression uses as targets (METHOD.md), recomputed at every `--lam` (and the stored
-ones), the paper's and the causal ones (gains.py: the past fixed). A walker that falls under (b) but stands under (c) has gains that balance it: the
+ones). A walker that falls under (b) but stands under (c) has gains that balance it: the
 policy has a stabilising target to learn. Reported: median root drift from the trajectory
 after 5 / 10 / 20 / 40 steps, median final distance to the goal, and (walkers) the share
 of segments whose root drops below `--fall-ratio` × standing height. Prints a line per
 mode and writes JSON next to the checkpoint.
 
-    python benchmarks/feedback_replay.py runs/train_biped_v3/checkpoint.pkl --lam 1e2 1e4
+    python benchmarks/feedback_replay.py runs/train_biped_v3/checkpoint.msgpack --lam 1e2 1e4
 """
 
 from __future__ import annotations
@@ -30,7 +30,8 @@ def main():
     import jax
     import numpy as np
 
-    from cio_jax import evaluate, outer
+    from cio_jax.evaluation import evaluate
+    from cio_jax.joint import outer
 
     ch = setup.ch
     walker = ch.spec.goal_space == "horizontal"
@@ -60,15 +61,14 @@ def main():
     show("policy", result["policy"])
     show("open-loop replay", result["replay"])
     show(f"feedback (stored λ={setup.config.lam:g})", result["feedback"]["stored"])
-    for causal in (False, True):
-        for lam in args.lam:
-            g = jax.jit(outer.gains_at, static_argnums=(0, 3))(setup, state, lam, causal)
-            c = evaluate.training_task_check(setup, ecfg, state._replace(gains=g))
-            row = summary(c.feedback_final_distance, c.feedback_drift, c.min_height_ratio["feedback"])
-            row["gain_rms"] = float(np.sqrt(np.mean(np.asarray(g) ** 2)))
-            name = f"{'causal' if causal else 'paper'} λ={lam:g}"
-            result["feedback"][name] = row
-            show(name, row)
+    for lam in args.lam:
+        g = jax.jit(outer.gains_at, static_argnums=(0,))(setup, state, lam)
+        c = evaluate.training_task_check(setup, ecfg, state._replace(gains=g))
+        row = summary(c.feedback_final_distance, c.feedback_drift, c.min_height_ratio["feedback"])
+        row["gain_rms"] = float(np.sqrt(np.mean(np.asarray(g) ** 2)))
+        name = f"paper λ={lam:g}"
+        result["feedback"][name] = row
+        show(name, row)
     run_analysis.write(args, "feedback_replay.json", result)
 
 

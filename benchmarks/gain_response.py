@@ -6,7 +6,7 @@ the root is relative to the goal), and `--joint` rad of the first joint angle. R
 RMS over tasks and steps of the root-velocity and joint-velocity parts of a_s ε, next to
 the RMS of the actions themselves. Prints a line per λ and writes JSON.
 
-    python benchmarks/gain_response.py runs/train_swimmer_w500/checkpoint.pkl --lam 1e2 1e4 1e6
+    python benchmarks/gain_response.py runs/train_swimmer_w500/checkpoint.msgpack --lam 1e2 1e4 1e6
 """
 
 from __future__ import annotations
@@ -25,7 +25,9 @@ def main():
     import jax
     import numpy as np
 
-    from cio_jax import coupling, observation, outer
+    from cio_jax.joint import coupling
+    from cio_jax.joint import observation
+    from cio_jax.joint import outer
 
     ch = setup.ch
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), setup.config.alpha)

@@ -10,7 +10,7 @@ Reported per offset: the median final distance to the goal and the fraction with
 slowly with the offset, one that memorised its trials falls to the random-goal level
 within a few degrees. Prints one line per row and writes JSON.
 
-    python benchmarks/goal_generalisation.py runs/train_swimmer_w500/checkpoint.pkl
+    python benchmarks/goal_generalisation.py runs/train_swimmer_w500/checkpoint.msgpack
 """
 
 from __future__ import annotations
@@ -50,7 +50,8 @@ def main():
     import jax.numpy as jnp
     import numpy as np
 
-    from cio_jax import evaluate, outer, segments
+    from cio_jax.evaluation import evaluate
+    from cio_jax.joint import segments
 
     ch, ocfg = setup.ch, setup.config
     horizontal = ch.spec.goal_space == "horizontal"
@@ -58,9 +59,8 @@ def main():
     q0 = np.asarray(ch.reference_qpos)
     start = evaluate._root_positions(ch, q0[None, None])[0, 0]
     # the trials: the root segments (they start from the reference pose); goal = start + offset,
-    # the offsets of the checkpoint's last step (turned there by outer.goal_sweep, if on)
     trial = segments.root_trials(setup.segments)
-    trial_dirs = np.asarray(outer.segments_at(setup, state.iteration).offset)[trial]
+    trial_dirs = np.asarray(setup.segments.offset)[trial]
     rng = np.random.default_rng(args.seed)
     rollout = evaluate.rollout_function(ch, ocfg.policy, ecfg, ocfg.n_memory)
     free = int(ch.mj_model.jnt_qposadr[ch.mj_model.dof_jntid[ch.root_dofs[0]]])

@@ -8,7 +8,7 @@ the linear action change against the re-solve's, where a_0' re-solves the unmove
 the same way (so drift of the re-solve that has nothing to do with δ cancels). Prints a
 line per size and writes JSON.
 
-    python benchmarks/goal_tangent_accuracy.py runs/train_swimmer_w500/checkpoint.pkl
+    python benchmarks/goal_tangent_accuracy.py runs/train_swimmer_w500/checkpoint.msgpack
 """
 
 from __future__ import annotations
@@ -30,7 +30,11 @@ def main():
     import jax.numpy as jnp
     import numpy as np
 
-    from cio_jax import coupling, evaluate, goal_tangents, outer, solver
+    from cio_jax.joint import coupling
+    from cio_jax.evaluation import evaluate
+    from cio_jax.experimental import goal_tangents
+    from cio_jax.joint import outer
+    from cio_jax import solver
 
     ch, prob = setup.ch, setup.problem
     axes = outer.PARAM_AXES

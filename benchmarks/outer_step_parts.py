@@ -12,8 +12,8 @@ With `--variants`, only the whole outer step is timed, for the base overrides an
 variant (a quoted list of further overrides), in the same process, with each variant's
 median as a ratio to the base's:
 
-    python benchmarks/outer_step_parts.py --repeats 5 --variants "outer.goal_tangents=0.15" \
-        "outer.goal_tangents=0.15 outer.goal_tangent_derivative=gauss_newton" -- experiment=swimmer
+    python benchmarks/outer_step_parts.py --repeats 5 --variants "experimental.goal_tangents=0.15" \
+        "outer.order=simultaneous" -- experiment=swimmer
 """
 
 from __future__ import annotations
@@ -37,15 +37,15 @@ def main():
     if args.variants:
         return compare_variants(args, args.out or "benchmarks/results/outer_step_variants.json")
 
-    from cio_jax import outer
+    from cio_jax.joint import outer
 
     setup, state, params, key = coupled_inputs(list(args.overrides))
 
     parts = {
         "outer_step": lambda st, p, k: outer.outer_step(setup, st, k),
-        "to_iterations": lambda st, p, k: outer._optimise(setup, st.x, st.mu, p, None),
-        "gains": lambda st, p, k: outer._gains(setup, st, st.x, p, lambda: outer._factors(setup, st.x, p, None)),
-        "regression": lambda st, p, k: outer._regress(setup, st, outer._samples(setup, st.x, p), p, st.gains, k),
+        "to_iterations": lambda st, p, k: outer.trajectory_optimisation(setup, st.x, st.mu, p),
+        "gains": lambda st, p, k: outer.gains(setup, st, st.x, p, lambda: outer.factors(setup, st.x, p)),
+        "regression": lambda st, p, k: outer.regress(setup, st, outer.samples(setup, st.x, p), p, st.gains, k),
     }
     rows = {name: timed(name, fn, (state, params, key), args.repeats) for name, fn in parts.items()}
     total = rows["outer_step"]["median_s"]
@@ -58,18 +58,16 @@ def main():
 
 def coupled_inputs(overrides):
     """(setup, state at iteration = warmup, task params, key) of cio-train's config."""
-    from hydra import compose, initialize_config_dir
+    from cio_jax.config.build import compose
+    from cio_jax.config.runtime import configure_jax
 
-    from cio_jax.cli.common import CONFIG_DIR, configure_jax
-
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        cfg = compose(config_name="train", overrides=overrides)
+    cfg = compose("train", overrides)
     configure_jax(cfg.x64, None)
     import jax
     import jax.numpy as jnp
 
-    from cio_jax import outer
-    from cio_jax.cli.train import build_setup
+    from cio_jax.joint import outer
+    from cio_jax.config.build import build_setup
 
     setup, _ = build_setup(cfg)
     state = outer.init_state(setup, jax.random.PRNGKey(0))
@@ -99,7 +97,7 @@ def timed(name, fn, inputs, repeats):
 
 
 def compare_variants(args, out):
-    from cio_jax import outer
+    from cio_jax.joint import outer
 
     rows = {}
     for variant in [""] + list(args.variants):

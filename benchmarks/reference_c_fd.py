@@ -63,10 +63,10 @@ import mujoco
 import numpy as np
 import scipy.linalg as sla
 
-from cio_jax import costs as _costs
-from cio_jax.character import Character
-from cio_jax.costs import CostWeights, TaskData
-from cio_jax.trajectory import Trajectory
+from cio_jax.cio import costs as _costs
+from cio_jax.model.character import Character
+from cio_jax.cio.costs import CostWeights, TaskData
+from cio_jax.model.trajectory import Trajectory
 
 FD_EPS = 1e-6  # forward-difference step (tangent units), also passed to mjd_inverseFD
 PARASITIC_DRAG = 0.05  # = cio_jax.fluid.PARASITIC_DRAG (checked in self_check)
@@ -111,7 +111,7 @@ class _Ctx:
         self.axes = 2 if ch.spec.goal_space == "horizontal" else 3
         quat = []
         for j in range(m.njnt):
-            t, qa, da = int(m.jnt_type[j]), int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j])
+            t, da = int(m.jnt_type[j]), int(m.jnt_dofadr[j])
             if t == mujoco.mjtJoint.mjJNT_FREE:
                 quat.append(da + 3)
             elif t == mujoco.mjtJoint.mjJNT_BALL:
@@ -708,10 +708,14 @@ def self_check(character: str = "biped", horizon: int = 20, n_tasks: int = 1, se
     import jax.numpy as jnp
 
     jax.config.update("jax_enable_x64", True)
-    from cio_jax import banded, fluid, problem, solver, tasks
-    from cio_jax.character import load_character
-    from cio_jax.characters import spec_by_name
-    from cio_jax.costs import CostParams
+    from cio_jax.linalg import banded
+    from cio_jax.model import fluid
+    from cio_jax.cio import problem
+    from cio_jax import solver
+    from cio_jax.cio import tasks
+    from cio_jax.model.character import load_character
+    from cio_jax.model.characters import spec_by_name
+    from cio_jax.cio.costs import CostParams
 
     assert fluid.PARASITIC_DRAG == PARASITIC_DRAG
     ch = load_character(spec_by_name(character))
@@ -738,7 +742,7 @@ def self_check(character: str = "biped", horizon: int = 20, n_tasks: int = 1, se
     def jax_trial(xq, xf, xr, task, lin):
         # the first trial of solver.iterate (μ = state.mu), from the same linearisation
         params = CostParams(task, weights, jnp.asarray(1.0))
-        factor = banded.cholesky(solver._damped(lin.hessian, mu))
+        factor = banded.cholesky(solver.damped(lin.hessian, mu))
         delta = -banded.solve(factor, lin.gradient)
         x_new = solver.retract_all(prob, Trajectory(xq, xf, xr), delta)
         return solver.cost(prob, x_new, params), delta

@@ -1,6 +1,6 @@
 """What the benchmarks that analyse a trained run share: their command line (a checkpoint
 and `--out`), float64 JAX with the persistent compilation cache, the run reloaded
-(`cio_jax.cli.train.load_run`), and the JSON result written next to the checkpoint."""
+(`cio_jax.config.build.load_run`), and the JSON result written next to the checkpoint."""
 
 from __future__ import annotations
 
@@ -18,10 +18,10 @@ def parser(doc: str) -> argparse.ArgumentParser:
 
 def load(args):
     """(cfg, setup, execution config, state, meta) of `args.checkpoint`, JAX configured first."""
-    from cio_jax.cli.common import configure_jax
+    from cio_jax.config.runtime import configure_jax
 
     configure_jax(True, "~/.cache/cio_jax/jit")
-    from cio_jax.cli.train import load_run
+    from cio_jax.config.build import load_run
 
     return load_run(args.checkpoint)
 

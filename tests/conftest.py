@@ -20,8 +20,8 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 import pytest  # noqa: E402
 
-from cio_jax.character import CharacterSpec, ContactPoint, load_character  # noqa: E402
-from cio_jax.characters import BIPED, SWIMMER  # noqa: E402
+from cio_jax.model.character import CharacterSpec, ContactPoint, load_character  # noqa: E402
+from cio_jax.model.characters import BIPED, SWIMMER  # noqa: E402
 
 MODELS = pathlib.Path(__file__).parent / "models"
 

@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import scipy.linalg  # noqa: E402
 
-from cio_jax import banded  # noqa: E402
+from cio_jax.linalg import banded  # noqa: E402
 
 TOL = dict(rtol=1e-10, atol=1e-10)
 SHAPES = [(1, 1, 3), (7, 1, 4), (9, 2, 3), (12, 3, 2), (5, 0, 3), (3, 4, 2)]
@@ -187,20 +187,6 @@ def test_inverse_band_matches_dense_inverse(problem):
     assert z.blocks.shape == (K, b + 1, n, n)
     z_ref = _lower_blocks_from_dense(np.linalg.inv(problem["a_dense"]), K, b, n)
     np.testing.assert_allclose(z.blocks, z_ref, **TOL)
-
-
-def test_reverse_matches_dense_flip(problem):
-    """`reverse` is the dense matrix with its block order reversed, and the factor of the
-    reversed matrix factors every trailing principal submatrix of A (exact algebra)."""
-    K, b, n = problem["K"], problem["b"], problem["n"]
-    order = np.concatenate([np.arange(n) + k * n for k in range(K - 1, -1, -1)])
-    flipped = problem["a_dense"][order][:, order]
-    rev = banded.reverse(problem["a"])
-    np.testing.assert_allclose(banded.to_dense(rev), flipped, **TOL)
-    l_rev = np.asarray(banded.to_dense(banded.cholesky(rev)))
-    k = K // 2
-    lead = (K - k) * n  # trailing steps k … K-1 of A = leading K-k of the reversed A
-    np.testing.assert_allclose(l_rev[:lead, :lead] @ l_rev[:lead, :lead].T, flipped[:lead, :lead], **TOL)
 
 
 def test_spd_solve_matches_numpy():

@@ -9,9 +9,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from cio_jax import physics
-from cio_jax.character import ContactPoint, SpecError, load_character
-from cio_jax.characters import BIPED, SWIMMER
+from cio_jax.model import physics
+from cio_jax.model.character import ContactPoint, SpecError, load_character
+from cio_jax.model.characters import BIPED, SWIMMER
 from helpers import random_pose
 
 # load_character raises before any MJX work for these specs, so they cost nothing.

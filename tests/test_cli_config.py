@@ -1,16 +1,23 @@
-"""Config errors of the training CLI name the field and the allowed values (no XLA
-tracebacks): Hydra's composed config → `cio_jax.cli.train.build_setup`."""
+"""Settings: the schema (cio_jax.config.schema) composes with the experiment YAMLs, and
+config errors name the field and the allowed values (no XLA tracebacks): Hydra's composed
+config → `cio_jax.config.build.build_setup`."""
+
+import dataclasses
 
 import pytest
-from hydra import compose, initialize_config_dir
+from hydra import compose, initialize_config_module
 
-from cio_jax.cli.common import CONFIG_DIR
-from cio_jax.cli.train import build_setup
+from cio_jax.cio.costs import CostWeights
+from cio_jax.config import schema
+from cio_jax.config.build import ConfigError, build_setup
+from cio_jax.joint.state import OuterConfig
+
+schema.register()
 
 
-def _cfg(*overrides):
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        return compose(config_name="train", overrides=list(overrides))
+def _cfg(*overrides, name="train"):
+    with initialize_config_module("cio_jax.experiments", version_base="1.3"):
+        return compose(config_name=name, overrides=list(overrides))
 
 
 def test_defaults_compose():
@@ -19,17 +26,26 @@ def test_defaults_compose():
     assert _cfg("ablation=no_noise").policy.hidden_noise == 0.0
     assert _cfg("ablation=no_joint").outer.joint is False
     assert build_setup(_cfg("experiment=swimmer", "outer.fit_warmup=20"))[0].config.fit_warmup == 20
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        ev = compose(config_name="eval", overrides=["training_tasks=false", "reference_cache=null"])
+    ev = _cfg("training_tasks=false", "reference_cache=null", name="eval")
     assert ev.training_tasks is False and ev.reference_cache is None
 
 
+def test_schema_defaults_are_the_library_defaults():
+    """The schema's sections are generated from the library's dataclasses: one place."""
+    cfg = _cfg("experiment=swimmer", "training=swimmer")
+    for f in dataclasses.fields(OuterConfig):
+        if f.name not in schema.OUTER_TOP_LEVEL and f.name != "warmup":  # training/swimmer.yaml sets warmup
+            assert cfg.outer[f.name] == f.default, f.name
+    assert cfg.horizon == OuterConfig.horizon and cfg.continuation.start == OuterConfig.continuation_start
+
+
 @pytest.mark.parametrize("override,message", [
-    ("n_branches=-1", "n_branches must be an integer >= 0"),
-    ("n_trials=0", "n_trials must be an integer >= 1"),
+    ("n_branches=-1", "n_branches: must be an integer >= 0"),
+    ("n_trials=0", "n_trials: must be an integer >= 1"),
     ("policy.hidden=0", "policy.hidden: must be an integer >= 1"),
     ("outer.lam=0", "lam: must be > 0"),
     ("outer.alpha=-1", "alpha: must be >= 0"),
+    ("outer.order=parallel", "order: must be 'sequential' or 'simultaneous'"),
     ("regression.batch_size=0", "regression.batch_size"),
     ("regression.epochs=0", "regression.epochs"),
     ("weights.scuff=-1", "weights.scuff: must be a number >= 0"),
@@ -37,34 +53,39 @@ def test_defaults_compose():
     ("execution.iterations=0", "execution.iterations"),
     ("outer.gains_every=0", "gains_every: must be an integer >= 1"),
     ("policy_frame=wing", "policy_frame: must be 'goal' or 'body'"),
-    ("outer.mirror=[w]", "mirror: unknown plane 'w'"),
-    ("outer.policy_branch_steps=-1", "policy_branch_steps: must be an integer >= 0"),
     ("outer.fit_warmup=0", "fit_warmup: must be null"),
-    ("outer.alpha_ramp_start=2", "alpha_ramp_start: must be in (0, 1]"),
-    ("outer.mirror=[x]", "geom 'nose' has no mirror partner"),
+    ("experimental.goal_tangents=-0.1", "experimental.goal_tangents: must be > 0"),
 ])
 def test_bad_values_are_named(override, message):
     cfg = _cfg("experiment=swimmer", override)
-    with pytest.raises(SystemExit, match="config error") as err:
+    with pytest.raises(ConfigError) as err:
         build_setup(cfg)
     assert message in str(err.value)
 
 
+def test_unknown_and_mistyped_keys_are_refused_by_the_schema():
+    from hydra.errors import ConfigCompositionException
+
+    with pytest.raises(ConfigCompositionException):
+        _cfg("outer.bogus=1")
+    with pytest.raises(ConfigCompositionException):
+        _cfg("n_trials=abc")
+
+
+def test_removed_options_say_where_they_went():
+    assert "measured no benefit" in schema.removed_override(["experiment=swimmer", "outer.mirror=[y,z]"])
+    assert "experimental.goal_tangents" in schema.removed_override(["outer.goal_tangents=0.1"])
+    assert schema.removed_override(["outer.alpha=3"]) is None
+
+
 def test_every_weight_is_overridable():
-    """experiments/weights/default.yaml lists every CostWeights field at its default, so
-    `weights.<name>=<value>` works for any of them (cio-optimize and cio-train)."""
-    import dataclasses
-
-    from cio_jax.costs import CostWeights
-
     cfg = _cfg("experiment=swimmer")
     for f in dataclasses.fields(CostWeights):
         if f.name not in ("height", "upright", "acceleration"):  # the swimmer's own values
             assert cfg.weights[f.name] == f.default, f.name
     assert cfg.weights.height == 0.0
     assert _cfg("experiment=biped", "weights.scuff=100").weights.scuff == 100.0
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        opt = compose(config_name="optimize", overrides=["weights.torque=0.5"])
+    opt = _cfg("weights.torque=0.5", name="optimize")
     assert opt.weights.torque == 0.5 and opt.weights.flight == 1e4
 
 
@@ -72,13 +93,13 @@ def test_policy_frame_override():
     setup, _ = build_setup(_cfg("experiment=swimmer", "policy_frame=goal"))
     assert setup.ch.spec.policy_frame == "goal"
     assert build_setup(_cfg("experiment=swimmer", "policy_frame=body"))[0].ch.spec.policy_frame == "body"
-    with pytest.raises(SystemExit, match="'body' needs goal_space='3d'"):
+    with pytest.raises(ConfigError, match="'body' needs goal_space='3d'"):
         build_setup(_cfg("experiment=biped", "policy_frame=body"))
 
 
-def test_mirror_override():
-    setup, _ = build_setup(_cfg("experiment=swimmer", "outer.mirror=[y,z]"))
-    assert setup.config.mirror == ("y", "z") and len(setup.mirrors) == 3
-    assert build_setup(_cfg("experiment=swimmer", "outer.mirror=[]"))[0].mirrors == ()
-    with pytest.raises(SystemExit, match="only plane 'y'"):
-        build_setup(_cfg("experiment=biped", "outer.mirror=[z]"))
+def test_goal_tangents_plug_in_as_a_sample_source():
+    from cio_jax.experimental.goal_tangents import GoalTangents
+
+    setup, _ = build_setup(_cfg("experiment=swimmer", "experimental.goal_tangents=0.15"))
+    assert setup.sample_sources == (GoalTangents(0.15),)
+    assert build_setup(_cfg("experiment=swimmer"))[0].sample_sources == ()

@@ -15,8 +15,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from cio_jax import configuration
-from cio_jax.character import CharacterSpec, load_character
+from cio_jax.model import configuration
+from cio_jax.model.character import CharacterSpec, load_character
 from helpers import random_pose
 
 JOINTS = CharacterSpec(

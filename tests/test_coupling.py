@@ -16,9 +16,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from cio_jax import coupling, problem
-from cio_jax.costs import CostParams, CostWeights, TaskData
-from cio_jax.trajectory import Trajectory
+from cio_jax.joint import coupling
+from cio_jax.cio import problem
+from cio_jax.cio.costs import CostParams, CostWeights, TaskData
+from cio_jax.model.trajectory import Trajectory
 
 
 def _free_fall(ch):
@@ -58,7 +59,7 @@ def test_start_dynamics_vanish_on_mujoco_free_fall(biped):
 
 def test_augmented_problem_has_the_term(biped):
     base = problem.make_problem(biped, 4, 1)
-    from cio_jax import policy
+    from cio_jax.joint import policy
 
     names = [t.name for t in coupling.augmented_problem(base, biped, policy.PolicyConfig()).terms]
     assert "dynamics_start" in names and names.count("dynamics_start") == 1

@@ -12,7 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cio_jax import evaluate, execute
+from cio_jax.evaluation import evaluate
+from cio_jax.execution import execute
 
 
 def test_test_cases_geometry(swimmer):
@@ -60,8 +61,8 @@ def test_reference_cache_solves_once_per_case_set(swimmer, tmp_path, monkeypatch
     """cio-eval's reference cache: the first call solves (here a stand-in solver that counts
     its calls) and stores, the second with the same cases, sizes and weights loads the same
     arrays without solving; other cases or other weights miss."""
-    from cio_jax.costs import CostWeights
-    from cio_jax.trajectory import Trajectory
+    from cio_jax.cio.costs import CostWeights
+    from cio_jax.model.trajectory import Trajectory
 
     calls = []
 

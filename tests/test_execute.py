@@ -17,8 +17,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from cio_jax import execute, observation, policy
-from cio_jax.costs import CostWeights
+from cio_jax.execution import execute
+from cio_jax.joint import observation
+from cio_jax.joint import policy
+from cio_jax.cio.costs import CostWeights
 
 NR = 2
 

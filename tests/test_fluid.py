@@ -10,7 +10,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from cio_jax import fluid, physics
+from cio_jax.model import fluid
+from cio_jax.model import physics
 from helpers import plate_force_reference, plate_geometry_reference, point_jacobian, random_pose
 
 plate_force = jax.jit(fluid.plate_force)

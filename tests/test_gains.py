@@ -5,8 +5,6 @@ Oracles:
   * the Woodbury form on the local band of Z = C_XX⁻¹ equals the direct dense form
     λ a_X (C_XX + λ s_Xᵀ s_X)⁻¹ s_Xᵀ with the full dense Hessian and full-width s_X, a_X
     (jacfwd of the whole trajectory's s and a): same algebra, rounding only → 1e-7;
-    the causal gains (past fixed) likewise against the direct form on the trailing
-    submatrix C_FF, F = steps t−1 … S−1, and they differ from the non-causal ones;
   * central finite differences of *re-solving* the augmented problem with the soft
     constraint λ/2 ‖s^t(X) − s̄‖² added as an extra solver term, s̄ = s^t(X*) ± h e_k:
     - one Gauss–Newton step from X* (the definition in METHOD.md): X̃ is affine in s̄ up
@@ -25,9 +23,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cio_jax import banded, coupling, gains, observation, policy, problem, solver, trajectory
-from cio_jax.costs import CostParams, CostWeights
-from cio_jax.trajectory import Trajectory
+from cio_jax.linalg import banded
+from cio_jax.joint import coupling
+from cio_jax.joint import gains
+from cio_jax.joint import observation
+from cio_jax.joint import policy
+from cio_jax.cio import problem
+from cio_jax import solver
+from cio_jax.model import trajectory
+from cio_jax.cio.costs import CostParams, CostWeights
 
 T, NR, LAM, H = 6, 1, 1e2, 1e-4
 T_CHECK = 3  # the time step whose gains are checked against re-solves
@@ -53,7 +57,7 @@ def setup(hopper):
     base = problem.make_problem(ch, T, NR)
     prob = coupling.augmented_problem(base, ch, pcfg)
     ds, da = observation.sizes(ch, NR)
-    from cio_jax import tasks
+    from cio_jax.cio import tasks
     task = jax.tree.map(lambda a: a[0], tasks.sample_tasks(ch, jax.random.PRNGKey(0), 1, distance=0.3))
     pol = policy.init(pcfg, jax.random.PRNGKey(1), ds, da)
     x0 = trajectory.standing(ch, task.q_init, T, NR)
@@ -78,8 +82,6 @@ def setup(hopper):
     def analysis(x):
         factor = solver.hessian_factor(prob, x, cp)
         a_s = gains.feedback_gains(prob, ch, x, cp, factor, LAM)
-        a_s_causal = gains.feedback_gains(prob, ch, x, cp, solver.hessian_factor(prob, x, cp, reverse=True), LAM,
-                                          causal=True)
         hess = banded.to_dense(solver.linearize(prob, x, cp).hessian) + 1e-8 * jnp.eye(S * n)
 
         def sa(delta):
@@ -87,7 +89,7 @@ def setup(hopper):
 
         js, ja = jax.jacfwd(sa)(jnp.zeros(S * n))  # [T, ds, S n], [T, da, S n]
         s_star, _ = coupling.state_action(ch, x, cp)
-        return a_s, a_s_causal, hess, js, ja, s_star
+        return a_s, hess, js, ja, s_star
 
     @jax.jit
     def one_newton_step(x, sbars):
@@ -100,8 +102,8 @@ def setup(hopper):
             return coupling.state_action(ch, jax.vmap(prob_s.retract)(x, delta), cp)[1][T_CHECK]
         return jax.vmap(one)(sbars)
 
-    a_s, a_s_causal, hess, js, ja, s_star = analysis(x_star)
-    return dict(ch=ch, prob=prob, cp=cp, x=x_star, a_s=a_s, a_s_causal=a_s_causal, hess=hess, js=js, ja=ja, s_star=s_star,
+    a_s, hess, js, ja, s_star = analysis(x_star)
+    return dict(ch=ch, prob=prob, cp=cp, x=x_star, a_s=a_s, hess=hess, js=js, ja=ja, s_star=s_star,
                 run=run, analysis=analysis, one_newton_step=one_newton_step, ds=ds, da=da)
 
 
@@ -114,20 +116,6 @@ def test_woodbury_equals_direct(setup):
     for t in range(T):
         direct = gains.direct_gain(setup["hess"], setup["js"][t], setup["ja"][t], LAM)
         np.testing.assert_allclose(setup["a_s"][t], direct, rtol=1e-7, atol=1e-7 * np.abs(direct).max())
-
-
-def test_causal_gains_equal_direct_on_the_trailing_steps(setup):
-    # the same algebra on F = steps max(t−1, 0) … S−1 (the past before the window fixed):
-    # rounding only, 1e-7 as above; t = 0 keeps every step free (= the non-causal gain)
-    n = setup["prob"].tangent_size
-    for t in range(T):
-        free = slice(max(t - 1, 0) * n, None)
-        direct = gains.direct_gain(setup["hess"][free, free], setup["js"][t][:, free], setup["ja"][t][:, free], LAM)
-        np.testing.assert_allclose(setup["a_s_causal"][t], direct, rtol=1e-7, atol=1e-7 * np.abs(direct).max())
-    np.testing.assert_allclose(setup["a_s_causal"][0], setup["a_s"][0], rtol=1e-7,
-                               atol=1e-7 * np.abs(setup["a_s"][0]).max())
-    later = np.asarray(setup["a_s_causal"][2:] - setup["a_s"][2:])
-    assert np.linalg.norm(later) > 1e-3 * np.linalg.norm(np.asarray(setup["a_s"][2:]))
 
 
 COMPONENTS = (0, 2, 5, 9, 12, 20)  # root x, z; rotation; a joint; memory/velocity; a force

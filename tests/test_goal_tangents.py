@@ -1,4 +1,4 @@
-"""Goal tangents (goal_tangents.py) on the tiny hopper (T = 4, S = 5, n = 14: 70 tangent
+"""Goal tangents (experimental/goal_tangents.py) on the tiny hopper (T = 4, S = 5, n = 14: 70 tangent
 coordinates), plain CIO.
 
 Oracles:
@@ -8,9 +8,7 @@ Oracles:
     `jax.hessian` in the tangent space, put into the banded factor the solver uses),
     the step d = `goal_step` keeps the gradient stationary to first order,
     ∇C(X ⊕ h d, g + hδ) − ∇C(X, g) = O(h²), at any X (no converged solve needed);
-  * the Gauss–Newton part Jᵀ ∂r/∂g of `solver.linearize(..., parameter)` against the
-    dense J and ∂r/∂g (jacfwd of all residuals stacked), and against the exact
-    derivative on plain CIO, whose goal residuals are linear in g.
+  * the outer step's sample source (`GoalTangents`) against each task moved alone.
 """
 
 import jax
@@ -18,8 +16,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cio_jax import banded, goal_tangents, problem, solver, tasks
-from cio_jax.costs import CostParams, CostWeights
+from cio_jax.linalg import banded
+from cio_jax.experimental import goal_tangents
+from cio_jax.cio import problem
+from cio_jax import solver
+from cio_jax.cio import tasks
+from cio_jax.cio.costs import CostParams, CostWeights
 
 T = 4
 
@@ -50,11 +52,6 @@ def setup(hopper):
         gn_step=jax.jit(lambda delta: goal_tangents.goal_step(prob, x, params, solver.hessian_factor(prob, x, params),
                                                               delta)),
         jtj=jax.jit(lambda: banded.to_dense(solver.linearize(prob, x, params).hessian)),
-        plain=jax.jit(lambda: solver.linearize(prob, x, params)),
-        with_goal=jax.jit(lambda: goal_tangents.linearize(prob, x, params)),
-        # every residual stacked, in the chart of x: r(d, g) [M]
-        residuals=lambda d, g: jnp.concatenate([solver._term_residuals(prob, t, solver.retract_all(prob, x, d),
-                                                                       at_goal(g)).reshape(-1) for t in prob.terms]),
     )
 
 
@@ -72,7 +69,7 @@ def test_goal_offsets_are_horizontal_for_walkers(hopper):
 
 @pytest.mark.slow  # forward-over-reverse passes through MJX: minutes of compiling with the fixture
 def test_with_goal_reaches_the_cost_params_inside_coupling_params(setup):
-    from cio_jax import coupling
+    from cio_jax.joint import coupling
 
     p = setup["params"]
     wrapped = coupling.CouplingParams(cost=p, ptask=None, policy=None, noise=None, gains=None,
@@ -126,57 +123,33 @@ def test_goal_step_keeps_the_gradient_stationary_to_first_order(setup):
     assert _rel(setup["gn_step"](delta), dense_gn) < 1e-8
 
 
-@pytest.mark.slow  # forward-over-reverse passes through MJX: minutes of compiling with the fixture
-def test_gauss_newton_goal_derivative_matches_dense_and_exact(setup):
-    # Jᵀ ∂r/∂g [S, n, 3] from the Jacobian pass against the dense product (both float64
-    # forward mode, the same arithmetic summed in another order: 1e-10 relative), with the
-    # rest of the linearisation unchanged by the extra directions (1e-12). On plain CIO the
-    # goal enters the residuals linearly (goal and progress terms), so (∂_g J)ᵀ r = 0 and the
-    # Gauss–Newton part is the exact ∂_g∇C (`gradient_derivative`, 1e-9).
-    S, n = setup["S"], setup["n"]
-    g = setup["params"].task.goal
-    zero = jnp.zeros((S, n))
-    jac = np.asarray(jax.jit(jax.jacfwd(setup["residuals"]))(zero, g)).reshape(-1, S * n)
-    dr_dg = np.asarray(jax.jit(jax.jacfwd(setup["residuals"], argnums=1))(zero, g))
-    dense = (jac.T @ dr_dg).reshape(S, n, 3)
-    lin, plain = setup["with_goal"](), setup["plain"]()
-    assert np.linalg.norm(dense) > 1e-3
-    assert _rel(lin.parameter_jacobian, dense) < 1e-10
-    assert plain.parameter_jacobian is None
-    for a, b in ((lin.gradient, plain.gradient), (lin.hessian.blocks, plain.hessian.blocks)):
-        assert _rel(a, b) < 1e-12
-    assert abs(float(lin.cost - plain.cost)) <= 1e-12 * float(plain.cost)
-    for delta in (jnp.asarray([0.6, -0.8, 0.0]), jnp.asarray([0.3, 0.5, 0.0])):  # the hopper's goals are horizontal
-        exact = setup["rhs"](g, delta)
-        assert _rel(jnp.einsum("snp,p->sn", lin.parameter_jacobian, delta), exact) < 1e-9
-
-
 @pytest.mark.slow  # compiles the tangents through the joint method's augmented problem (minutes)
-@pytest.mark.parametrize("derivative,draws", [("exact", 1), ("gauss_newton", 2)])
-def test_outer_goal_tangent_samples_are_each_task_moved_alone(hopper, derivative, draws):
-    # The batched samples the outer step adds to the regression (outer._goal_tangent_samples)
-    # against each task moved on its own (goal_tangents.moved_task with that task's δ, or
-    # with the Gauss–Newton X_g of goal_tangents.linearize; each of `draws` δ per task,
-    # draw-major; then coupling.state_action): the same float64 arithmetic up to vmap's batching
+def test_outer_goal_tangent_samples_are_each_task_moved_alone(hopper):
+    # The batched samples the sample source adds to the regression (`GoalTangents`)
+    # against each task moved on its own (goal_tangents.moved_task with that task's δ,
+    # then coupling.state_action): the same float64 arithmetic up to vmap's batching
     # (~1e-15), amplified by the solve with JᵀJ + 1e-8 I (condition ~1e8 on these rest
     # trajectories; measured 7e-11 on s and 3.5e-9 on a): asserted to 1e-7 relative; and
     # they differ from the unmoved samples.
-    from cio_jax import coupling, outer, policy, regression, segments
+    from cio_jax.joint import coupling
+    from cio_jax.joint import outer
+    from cio_jax.joint import policy
+    from cio_jax.joint import regression
+    from cio_jax.joint import segments
 
-    cfg = outer.OuterConfig(horizon=5, n_memory=1, to_iterations=1, warmup=2, goal_tangents=0.1,
-                            goal_tangent_draws=draws, goal_tangent_derivative=derivative,
+    draws = 1
+    cfg = outer.OuterConfig(horizon=5, n_memory=1, to_iterations=1, warmup=2,
                             policy=policy.PolicyConfig(hidden=8, layers=2),
                             regression=regression.RegressionConfig(batch_size=8, epochs=1))
     segs = segments.make_segments(hopper, jax.random.PRNGKey(0), 2, 1, 5, distance=0.3)
-    s = outer.make_setup(hopper, cfg, segs)
+    source = goal_tangents.GoalTangents(0.1)
+    s = outer.make_setup(hopper, cfg, segs, sample_sources=(source,))
     state = outer.init_state(s, jax.random.PRNGKey(1))
     params = outer.task_params(s, state, jax.random.PRNGKey(2), 10.0)
     key = jax.random.PRNGKey(4)
-    lin = jax.jit(lambda x, p: outer._linearize(s, x, p))(state.x, params)
-    factors = jax.jit(lambda x, p, li: outer._factors(s, x, p, li))(state.x, params, lin)
-    mixed = lin.parameter_jacobian
-    assert (mixed is None) == (derivative == "exact")
-    got = jax.jit(lambda x, p, f, m: outer._goal_tangent_samples(s, x, p, f, key, m))(state.x, params, factors, mixed)
+    lin = jax.jit(lambda x, p: outer.linearize(s, x, p))(state.x, params)
+    factors = jax.jit(lambda x, p, li: outer.factors(s, x, p, li))(state.x, params, lin)
+    got = jax.jit(lambda x, p, f: source(s, x, p, f, key))(state.x, params, factors)
     n = state.mu.shape[0]
     delta = goal_tangents.goal_offsets(hopper, key, draws * n, 0.1, jnp.float64).reshape(draws, n, 3)
     axes = outer.PARAM_AXES
@@ -185,13 +158,10 @@ def test_outer_goal_tangent_samples_are_each_task_moved_alone(hopper, derivative
                             axes, tree, is_leaf=lambda a: a is None)
 
     def moved_alone(x, p, f, d):
-        if derivative == "exact":
-            return goal_tangents.moved_task(s.problem, x, p, f, d)
-        x_g = goal_tangents.goal_jacobian(f, goal_tangents.linearize(s.problem, x, p).parameter_jacobian)
-        return goal_tangents.moved(s.problem, x, p, x_g @ d, d)
+        return goal_tangents.moved_task(s.problem, x, p, f, d)
 
     one = jax.jit(lambda x, p, f, d: coupling.state_action(hopper, *moved_alone(x, p, f, d)))
-    clean = outer._samples(s, state.x, params)
+    clean = outer.samples(s, state.x, params)
     assert got.inputs.shape[0] == draws * clean.inputs.shape[0]
     for j in range(draws):
         for i in range(n):

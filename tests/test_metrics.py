@@ -9,8 +9,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from cio_jax import metrics, trajectory
-from cio_jax.costs import TaskData
+from cio_jax.cio import metrics
+from cio_jax.model import trajectory
+from cio_jax.cio.costs import TaskData
 from helpers import point_jacobian
 
 T = 4

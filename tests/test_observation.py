@@ -12,8 +12,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cio_jax import configuration, observation
-from cio_jax.trajectory import Trajectory
+from cio_jax.model import configuration
+from cio_jax.joint import observation
+from cio_jax.model.trajectory import Trajectory
 
 
 class _Task:
@@ -108,8 +109,8 @@ def _quat_from_axis_angle(axis, angle):
 def swimmer_body():
     import dataclasses
 
-    from cio_jax.character import load_character
-    from cio_jax.characters import SWIMMER
+    from cio_jax.model.character import load_character
+    from cio_jax.model.characters import SWIMMER
 
     return load_character(dataclasses.replace(SWIMMER, policy_frame="body"))
 

@@ -8,11 +8,15 @@ segments start on their parent's trajectory; the coupling switches on after warm
 """
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cio_jax import checkpoint, outer, policy, regression, segments, training
+from cio_jax.joint import checkpoint
+from cio_jax.joint import outer
+from cio_jax.joint import policy
+from cio_jax.joint import regression
+from cio_jax.joint import segments
+from cio_jax.joint import training
 
 T = 5
 SEED = 3
@@ -67,8 +71,8 @@ def test_metrics_and_warmup(uninterrupted):
 def test_resume_equals_uninterrupted(setup, uninterrupted, tmp_path):
     final, _ = uninterrupted
     half = training.train(setup["step"], setup["state0"], SEED, 1)
-    checkpoint.save(tmp_path / "ckpt.pkl", half, {"iteration": 1})
-    restored, meta = checkpoint.load_like(tmp_path / "ckpt.pkl", setup["state0"])
+    checkpoint.save(tmp_path / "ckpt.msgpack", half, {"iteration": 1})
+    restored, meta = checkpoint.load(tmp_path / "ckpt.msgpack", setup["state0"])
     assert meta["iteration"] == 1
     resumed = training.train(setup["step"], restored, SEED, 3)
     for a, b in zip(jax.tree.leaves(final), jax.tree.leaves(resumed)):
@@ -127,8 +131,8 @@ def test_simultaneous_order_compiles_once_and_resumes(setup, tmp_path):
     rows = []
     final = training.train(step, setup["state0"], SEED, 3, lambda st, row: rows.append(row))
     half = training.train(step, setup["state0"], SEED, 1)
-    checkpoint.save(tmp_path / "ckpt.pkl", half, {"iteration": 1})
-    restored, _ = checkpoint.load_like(tmp_path / "ckpt.pkl", setup["state0"])
+    checkpoint.save(tmp_path / "ckpt.msgpack", half, {"iteration": 1})
+    restored, _ = checkpoint.load(tmp_path / "ckpt.msgpack", setup["state0"])
     resumed = training.train(step, restored, SEED, 3)
     for a, b in zip(jax.tree.leaves(final), jax.tree.leaves(resumed)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
@@ -157,42 +161,3 @@ def test_fit_warmup_skips_the_early_fit(setup, uninterrupted):
     assert outer.fit_start(setup["setup"].config) == 1
     with pytest.raises(ValueError, match="fit_warmup"):
         dataclasses.replace(setup["setup"].config, fit_warmup=0).validate()
-
-
-def test_alpha_ramp(setup):
-    """alpha_ramp = 2 from 1 %: α = 0 in warm-up (2 steps), 10 · 0.01^(1/2) = 1 in the first
-    coupled step, the full 10 from the second on (float rounding only)."""
-    import dataclasses
-
-    base = setup["setup"]
-    ramped = dataclasses.replace(base, config=dataclasses.replace(base.config, alpha_ramp=2, alpha_ramp_start=0.01))
-    got = [float(outer.coupling_weight(ramped, jnp.asarray(k))) for k in range(5)]
-    np.testing.assert_allclose(got, [0.0, 0.0, 1.0, 10.0, 10.0], rtol=1e-6)
-    assert float(outer.coupling_weight(base, jnp.asarray(2))) == 10.0  # no ramp: α at once
-    for bad, field in (({"alpha_ramp": -1}, "alpha_ramp"), ({"alpha_ramp_start": 0.0}, "alpha_ramp_start")):
-        with pytest.raises(ValueError, match=field):
-            dataclasses.replace(base.config, **bad).validate()
-
-
-@pytest.mark.slow  # compiles another outer step (about 40 s alone)
-def test_causal_gains_outer_step_compiles_once(setup):
-    """causal_gains = true through the compiled outer step: one trace over 3 steps, finite
-    metrics; during warm-up (α = 0) the trajectories do not depend on the gains, so at the
-    first fitted step both runs linearise the same X and the causal gains equal the paper's
-    at t = 0 (nothing before the window to fix; 1e-8, float64 round-off of two different
-    factorisations) and differ later (the past is fixed there)."""
-    import dataclasses
-
-    base = setup["setup"]
-    s = outer.make_setup(base.ch, dataclasses.replace(base.config, causal_gains=True), base.segments)
-    step, traces = counted_step(s)
-    rows = []
-    final = training.train(step, setup["state0"], SEED, 3, lambda st, row: rows.append(row))
-    assert len(traces) == 1 and step._cache_size() == 1
-    assert int(final.iteration) == 3
-    assert all(np.isfinite(v) for r in rows for v in r.values() if v is not None)
-    causal = np.asarray(training.train(step, setup["state0"], SEED, 2).gains)
-    paper = np.asarray(training.train(setup["step"], setup["state0"], SEED, 2).gains)
-    assert np.any(paper != 0.0)
-    np.testing.assert_allclose(causal[:, 0], paper[:, 0], atol=1e-8 * np.max(np.abs(paper)))
-    assert np.max(np.abs(causal[:, 1:] - paper[:, 1:])) > 1e-3 * np.max(np.abs(paper))

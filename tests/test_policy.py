@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cio_jax import policy
+from cio_jax.joint import policy
 
 
 def test_initial_spectral_radius():

@@ -4,7 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax import policy, regression
+from cio_jax.joint import policy
+from cio_jax.joint import regression
 
 
 def test_pass_lowers_loss():
@@ -63,48 +64,3 @@ def test_epochs_equal_repeated_sweeps():
     import pytest
     with pytest.raises(ValueError, match="regression.epochs"):
         regression.RegressionConfig(epochs=0).validate()
-
-
-def _two_regions():
-    """Current samples with s₀ < 0 and a pool with s₀ > 0 of the same smooth map."""
-    rng = np.random.default_rng(2)
-    s = rng.normal(size=(512, 4))
-    s[:, 0] = np.abs(s[:, 0])
-    a = np.sin(2.0 * s[:, :2]) + 0.5 * s[:, 2:3]
-    current = regression.Samples(jnp.asarray(s[:256] * [-1, 1, 1, 1]), jnp.asarray(a[:256] * [-1, 1]))
-    pool = regression.Samples(jnp.asarray(s[256:]), jnp.asarray(a[256:]))
-    return current, pool
-
-
-def test_empty_replay_pool_is_the_plain_pass():
-    """With no valid pool rows the pool's half of every minibatch weighs 0: the same
-    network as the pass without a pool (same permutations and noise; 1e-5 relative: float32
-    round-off of a weighted mean against a mean, compounded over 16 Adam steps)."""
-    current, pool = _two_regions()
-    cfg = policy.PolicyConfig(hidden=16, layers=2)
-    rcfg = regression.RegressionConfig(learning_rate=3e-3, batch_size=32, epochs=2)
-    pol = policy.init(cfg, jax.random.PRNGKey(0), 4, 2, policy.normalizer(*current, 0.05))
-    opt = regression.optimizer(rcfg).init(pol.net)
-    plain = regression.regression_pass(cfg, rcfg, pol, opt, current, jax.random.PRNGKey(3), 10.0, 1e-2)
-    empty = regression.regression_pass(cfg, rcfg, pol, opt, current, jax.random.PRNGKey(3), 10.0, 1e-2,
-                                       pool, jnp.asarray(0))
-    for x, y in zip(jax.tree.leaves(plain.policy.net), jax.tree.leaves(empty.policy.net)):
-        np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-5, atol=1e-7)
-
-
-def test_replay_pool_is_learned():
-    """A pass that replays a pool of samples from another region of input space fits that
-    region far better than the pass on the current samples alone, and still fits the
-    current ones (within 2× of the plain pass's error: half of each minibatch is theirs)."""
-    current, pool = _two_regions()
-    cfg = policy.PolicyConfig(hidden=32, layers=2)
-    rcfg = regression.RegressionConfig(learning_rate=3e-3, batch_size=32, epochs=20)
-    both = regression.Samples(*(jnp.concatenate([c, p]) for c, p in zip(current, pool)))
-    pol = policy.init(cfg, jax.random.PRNGKey(0), 4, 2, policy.normalizer(*both, 0.05))
-    opt = regression.optimizer(rcfg).init(pol.net)
-    plain = regression.regression_pass(cfg, rcfg, pol, opt, current, jax.random.PRNGKey(3), 10.0, 0.0)
-    replayed = regression.regression_pass(cfg, rcfg, pol, opt, current, jax.random.PRNGKey(3), 10.0, 0.0,
-                                          pool, jnp.asarray(pool.inputs.shape[0]))
-    err = lambda res, smp: float(regression.error(cfg, res.policy, smp))  # noqa: E731
-    assert err(replayed, pool) < 0.5 * err(plain, pool), (err(replayed, pool), err(plain, pool))
-    assert err(replayed, current) < 2.0 * err(plain, current), (err(replayed, current), err(plain, current))

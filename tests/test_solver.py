@@ -21,9 +21,14 @@ import mujoco
 import numpy as np
 import pytest
 
-from cio_jax import banded, configuration, costs, problem, solver, tasks
-from cio_jax.costs import CostParams, CostWeights
-from cio_jax.trajectory import Trajectory
+from cio_jax.linalg import banded
+from cio_jax.model import configuration
+from cio_jax.cio import costs
+from cio_jax.cio import problem
+from cio_jax import solver
+from cio_jax.cio import tasks
+from cio_jax.cio.costs import CostParams, CostWeights
+from cio_jax.model.trajectory import Trajectory
 
 T = 4
 ITERATIONS = 10

@@ -1,34 +1,16 @@
-"""Shared CLI plumbing: JAX setup, config → library objects, JSON output."""
+"""Shared CLI plumbing: the Hydra entry point, quiet logs, JSON output, config errors."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
+import logging
 import os
 import pathlib
+import sys
+import warnings
 from typing import Any
 
-import jax
-
-
-def configure_jax(x64: bool, cache_dir: str | None) -> None:
-    jax.config.update("jax_enable_x64", bool(x64))
-    if cache_dir:
-        path = os.path.expanduser(str(cache_dir))
-        os.makedirs(path, exist_ok=True)
-        jax.config.update("jax_compilation_cache_dir", path)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-
-
-def build_weights(overrides: dict[str, Any] | None):
-    from cio_jax.costs import CostWeights
-
-    overrides = dict(overrides or {})
-    known = {f.name for f in dataclasses.fields(CostWeights)}
-    unknown = sorted(set(overrides) - known)
-    if unknown:
-        raise ValueError(f"weights: unknown field(s) {unknown}; the weights are {sorted(known)}")
-    return CostWeights(**{k: float(v) for k, v in overrides.items()}).validate()
+CONFIG_PATH = "pkg://cio_jax.experiments"
 
 
 def write_json(path: pathlib.Path, obj: Any) -> None:
@@ -40,23 +22,52 @@ def require(cond: bool, message: str) -> None:
         raise SystemExit(f"config error: {message}")
 
 
-CONFIG_DIR = str(pathlib.Path(__file__).resolve().parents[2] / "experiments")
+def _quiet_libraries(out_dir: pathlib.Path) -> None:
+    """Other libraries' INFO logs and warnings go to <run dir>/libraries.log, not the terminal."""
+    handler = logging.FileHandler(out_dir / "libraries.log")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s: %(message)s"))
+    for name in ("jax", "jax._src", "absl", "mujoco", "flax", "orbax", "etils"):
+        lib = logging.getLogger(name)
+        lib.handlers[:] = [handler]
+        lib.propagate = False
+        lib.setLevel(logging.INFO)
+    logging.captureWarnings(True)
+    warnings_logger = logging.getLogger("py.warnings")
+    warnings_logger.handlers[:] = [handler]
+    warnings_logger.propagate = False
+    warnings.simplefilter("default")
 
 
 def hydra_entry(config_name: str, run):
     """A console-script `main()` for `run(cfg, out_dir)` with the Hydra config
-    `experiments/<config_name>.yaml`; the run dir is Hydra's output dir."""
-    import sys
-
-    import hydra
-
-    @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name=config_name)
-    def _main(cfg) -> None:
-        out_dir = pathlib.Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        run(cfg, out_dir)
+    `experiments/<config_name>.yaml` (schema: `cio_jax.config.schema`); the run dir is
+    Hydra's output dir. Config errors end the run with one line that names the field."""
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
     def main() -> None:
+        import hydra
+
+        from cio_jax.config import schema
+        from cio_jax.config.build import ConfigError
+        from cio_jax.joint.checkpoint import CheckpointError
+
+        message = schema.removed_override(sys.argv[1:])
+        if message:
+            raise SystemExit(f"config error: {message}")
+        schema.register()
+
+        @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name=config_name)
+        def _main(cfg) -> None:
+            out_dir = pathlib.Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
+            out_dir.mkdir(parents=True, exist_ok=True)
+            _quiet_libraries(out_dir)
+            try:
+                run(cfg, out_dir)
+            except ConfigError as e:
+                raise SystemExit(f"config error: {e}") from None
+            except CheckpointError as e:
+                raise SystemExit(f"checkpoint error: {e}") from None
+
         sys.exit(_main())
 
     return main

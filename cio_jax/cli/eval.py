@@ -21,11 +21,13 @@ import time
 import numpy as np
 from omegaconf import DictConfig
 
-from cio_jax import checkpoint as checkpoint_lib
-from cio_jax.cli.common import configure_jax, hydra_entry, require, write_json
+from cio_jax.cli.common import hydra_entry, require, write_json
+from cio_jax.config.build import load_run
+from cio_jax.config.runtime import configure_jax
+from cio_jax.joint import checkpoint as checkpoint_lib
 
 def _curve_checkpoints(ckpt: pathlib.Path, count: int) -> list[pathlib.Path]:
-    files = sorted((ckpt.parent / "checkpoints").glob("iter_*.pkl"))
+    files = sorted((ckpt.parent / "checkpoints").glob(f"iter_*{checkpoint_lib.SUFFIX}"))
     if count <= 0 or not files:
         return []
     pick = np.unique(np.linspace(0, len(files) - 1, min(count, len(files))).round().astype(int))
@@ -59,7 +61,7 @@ def _plot(train_rows, curve, path: pathlib.Path) -> None:
 def _training_tasks(setup, ecfg, state, success_radius: float, fall_ratio: float) -> dict:
     """The training segments executed by the policy, by replaying their own actions and by
     that replay through the feedback gains (`evaluate.training_task_check`), summarised."""
-    from cio_jax import evaluate
+    from cio_jax.evaluation import evaluate
 
     check = evaluate.training_task_check(setup, ecfg, state)
     horizon = setup.config.horizon
@@ -89,10 +91,10 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     configure_jax(cfg.x64, cfg.get("compilation_cache"))
     import jax
 
-    from cio_jax import evaluate, render
-    from cio_jax.cli.train import load_run
+    from cio_jax.evaluation import evaluate
+    from cio_jax.model import render
 
-    require(cfg.checkpoint is not None, "checkpoint=<path to checkpoint.pkl> is required")
+    require(cfg.checkpoint is not None, "checkpoint=<run dir>/checkpoint.msgpack is required")
     ckpt = pathlib.Path(str(cfg.checkpoint)).expanduser()
     require(ckpt.is_file(), f"checkpoint: no file {str(ckpt)!r}")
     require(isinstance(cfg.n_rollouts, int) and cfg.n_rollouts >= 1, f"n_rollouts must be an integer >= 1, got {cfg.n_rollouts!r}")
@@ -145,7 +147,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
 
     curve = []
     for path in _curve_checkpoints(ckpt, int(cfg.curve_checkpoints)):
-        st, m = checkpoint_lib.load_like(path, template)
+        st, m = checkpoint_lib.load(path, template)
         r = rollout(st.policy, setup.weights, first.q_init, first.goals, first.headings)
         e = evaluate.joint_position_error(ch, r.q, ref.q)
         curve.append({"iteration": int(m["iteration"]), "joint_position_error": float(np.nanmean(e)),

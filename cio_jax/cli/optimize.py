@@ -14,16 +14,21 @@ import time
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from cio_jax.cli.common import build_weights, configure_jax, hydra_entry, require, write_json
+from cio_jax.cli.common import hydra_entry, require, write_json
+from cio_jax.config.build import build_weights
+from cio_jax.config.runtime import configure_jax
 
 def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     configure_jax(cfg.x64, cfg.get("compilation_cache"))
     import jax
     import jax.numpy as jnp
 
-    from cio_jax import metrics, problem, render, tasks as tasks_mod
-    from cio_jax.character import load_character
-    from cio_jax.characters import spec_by_name
+    from cio_jax.cio import metrics
+    from cio_jax.cio import problem
+    from cio_jax.model import render
+    from cio_jax.cio import tasks as tasks_mod
+    from cio_jax.model.character import load_character
+    from cio_jax.model.characters import spec_by_name
 
     require(isinstance(cfg.n_tasks, int) and cfg.n_tasks >= 1, f"n_tasks must be an integer >= 1, got {cfg.n_tasks!r}")
     require(isinstance(cfg.horizon, int) and cfg.horizon >= 2, f"horizon must be an integer >= 2, got {cfg.horizon!r}")
@@ -31,9 +36,9 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     require(cfg.render.format in ("gif", "mp4"), f"render.format must be 'gif' or 'mp4', got {cfg.render.format!r}")
     try:
         ch = load_character(spec_by_name(cfg.character))
-        weights = build_weights(OmegaConf.to_container(cfg.weights))
     except ValueError as e:
         raise SystemExit(f"config error: {e}") from None
+    weights = build_weights(cfg.weights)
     task_data = tasks_mod.sample_tasks(ch, jax.random.PRNGKey(cfg.seed), cfg.n_tasks, cfg.distance,
                                        cfg.max_heading_offset_deg)
     prob = problem.make_problem(ch, cfg.horizon)

@@ -16,9 +16,9 @@ def main() -> None:
     ap.add_argument("out", nargs="?", default=None, help="output .gif/.mp4 (default: RUN_DIR/<character>.gif)")
     ap.add_argument("--tasks", type=int, default=4)
     args = ap.parse_args()
-    from cio_jax import render
-    from cio_jax.character import load_character
-    from cio_jax.characters import spec_by_name
+    from cio_jax.model import render
+    from cio_jax.model.character import load_character
+    from cio_jax.model.characters import spec_by_name
 
     meta = json.loads((args.run_dir / "metrics.json").read_text())
     z = np.load(args.run_dir / "trajectories.npz")

@@ -2,76 +2,25 @@
 
 Writes into the Hydra run dir:
     metrics.jsonl          one line per outer step (costs, train error, gains, time)
-    checkpoint.pkl         the latest TrainState (+ the resolved config); the final one at the end
-    checkpoints/iter_XXXXXX.pkl   every `checkpoint_every` steps (cio-eval's test-error curve)
+    checkpoint.msgpack     the latest TrainState (+ the resolved config); the final one at the end
+    checkpoints/iter_XXXXXX.msgpack   every `checkpoint_every` steps (cio-eval's test-error curve)
     train_summary.json     compile_s, train_s, iterations, final errors
     training.png           training curves
-`resume=true` continues from <run dir>/checkpoint.pkl; with the same seed the result is
+`resume=true` continues from <run dir>/checkpoint.msgpack; with the same seed the result is
 identical to an uninterrupted run (the noise of step k is drawn from fold_in(seed, k)).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import pathlib
 import time
 
 from omegaconf import DictConfig, OmegaConf
 
-from cio_jax.cli.common import build_weights, configure_jax, hydra_entry, require, write_json
-
-def build_setup(cfg: DictConfig):
-    """The library objects of a training config (shared with cio-eval)."""
-    import jax
-
-    from cio_jax import execute, outer, policy, regression, segments
-    from cio_jax.character import load_character
-    from cio_jax.characters import spec_by_name
-
-    for name in ("n_trials", "outer_iterations", "horizon"):
-        v = cfg[name]
-        require(isinstance(v, int) and v >= 1, f"{name} must be an integer >= 1, got {v!r}")
-    require(isinstance(cfg.n_branches, int) and cfg.n_branches >= 0,
-            f"n_branches must be an integer >= 0, got {cfg.n_branches!r}")
-    try:
-        spec = spec_by_name(cfg.character)
-        frame = OmegaConf.select(cfg, "policy_frame", default=None)
-        if frame is not None:
-            spec = dataclasses.replace(spec, policy_frame=str(frame))
-        ch = load_character(spec)
-        weights = build_weights(OmegaConf.to_container(cfg.weights))
-        pcfg = policy.PolicyConfig(**OmegaConf.to_container(cfg.policy))
-        rcfg = regression.RegressionConfig(**OmegaConf.to_container(cfg.regression))
-        ocfg = outer.OuterConfig(horizon=cfg.horizon, policy=pcfg, regression=rcfg,
-                                 continuation_start=float(OmegaConf.select(cfg, "continuation.start", default=1.0)),
-                                 continuation_ramp=int(OmegaConf.select(cfg, "continuation.ramp_iterations", default=0)),
-                                 **OmegaConf.to_container(cfg.outer))
-        ecfg = execute.ExecConfig(**OmegaConf.to_container(cfg.execution)).validate()
-        segs = segments.make_segments(ch, jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1), cfg.n_trials,
-                                      cfg.n_branches, cfg.horizon, cfg.distance, cfg.max_heading_offset_deg)
-        setup = outer.make_setup(ch, ocfg, segs, weights, ecfg)
-    except (ValueError, TypeError, NotImplementedError) as e:
-        raise SystemExit(f"config error: {e}") from None
-    return setup, ecfg
-
-
-
-def load_run(checkpoint, execution: dict | None = None):
-    """(training config, setup, execution config, TrainState, checkpoint meta) of a saved
-    run: the setup rebuilt from the config stored in the checkpoint; `execution`
-    overrides its execution settings."""
-    import jax
-
-    from cio_jax import checkpoint as checkpoint_lib, outer
-
-    _, meta = checkpoint_lib.load(checkpoint)
-    cfg = OmegaConf.create(meta["config"])
-    if execution is not None:
-        cfg.execution = OmegaConf.merge(cfg.execution, execution)
-    setup, ecfg = build_setup(cfg)
-    state, meta = checkpoint_lib.load_like(checkpoint, outer.init_state(setup, jax.random.PRNGKey(0)))
-    return cfg, setup, ecfg, state, meta
+from cio_jax.cli.common import hydra_entry, require, write_json
+from cio_jax.config.build import build_setup
+from cio_jax.config.runtime import configure_jax
 
 def _plot(rows, path: pathlib.Path) -> None:
     import matplotlib
@@ -97,17 +46,17 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     configure_jax(cfg.x64, cfg.get("compilation_cache"))
     import jax
 
-    from cio_jax import checkpoint, outer, training
+    from cio_jax.joint import checkpoint, outer, training
 
     setup, _ = build_setup(cfg)
-    ckpt_path = out_dir / "checkpoint.pkl"
+    ckpt_path = out_dir / f"checkpoint{checkpoint.SUFFIX}"
     metrics_path = out_dir / "metrics.jsonl"
     resolved = OmegaConf.to_container(cfg, resolve=True)
     resolved["policy_frame"] = setup.ch.spec.policy_frame  # the checkpoint's frame, whatever the default later
     train_s_before = 0.0
     if cfg.resume and ckpt_path.is_file():
         template = outer.init_state(setup, jax.random.PRNGKey(0))
-        state, meta = checkpoint.load_like(ckpt_path, template)
+        state, meta = checkpoint.load(ckpt_path, template)
         train_s_before = float(meta.get("train_s", 0.0))
         done = int(state.iteration)
         rows = [json.loads(line) for line in metrics_path.read_text().splitlines()] if metrics_path.exists() else []
@@ -150,7 +99,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
                   f"{row['elapsed_s']:.0f} s", flush=True)
         if k % cfg.checkpoint_every == 0 or k == cfg.outer_iterations:
             save(st, ckpt_path)
-            save(st, out_dir / "checkpoints" / f"iter_{k:06d}.pkl")
+            save(st, out_dir / "checkpoints" / f"iter_{k:06d}{checkpoint.SUFFIX}")
 
     try:
         state = training.train(step, state, cfg.seed, cfg.outer_iterations, on_step)

@@ -1,0 +1,57 @@
+"""Task sampling: N goals around the reference pose.
+
+Horizontal goals (walkers): distance `distance` in a uniformly random direction θ, heading
+θ + U(−max_heading_offset, +max_heading_offset). 3D goals (swimmers): distance `distance`
+in a uniformly random direction on the sphere; heading unused (0).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cio_jax.model.character import Character
+from cio_jax.cio.costs import TaskData
+from cio_jax.config.checks import at_least
+
+
+def sample_tasks(ch: Character, key, n_tasks: int, distance: float = 1.0,
+                 max_heading_offset_deg: float = 45.0, q_init=None) -> TaskData:
+    """`n_tasks` tasks starting at rest from `q_init` (default: the reference pose)."""
+    at_least("n_tasks", n_tasks, 1)
+    if not distance >= 0:
+        raise ValueError(f"distance: must be >= 0 m, got {distance}")
+    if not 0 <= max_heading_offset_deg <= 180:
+        raise ValueError(f"max_heading_offset_deg: must be in [0, 180], got {max_heading_offset_deg}")
+    q0 = jnp.asarray(ch.reference_qpos if q_init is None else q_init)
+    if q0.shape != (ch.nq,):
+        raise ValueError(f"q_init: expected shape ({ch.nq},), got {q0.shape}")
+    k_dir, k_head = jax.random.split(key)
+    # root position from the reference pose (free root: qpos[0:3])
+    start = _root_position(ch, np.asarray(q0))
+    if ch.spec.goal_space == "horizontal":
+        theta = jax.random.uniform(k_dir, (n_tasks,), minval=-jnp.pi, maxval=jnp.pi)
+        offset = jnp.deg2rad(max_heading_offset_deg) * jax.random.uniform(k_head, (n_tasks,), minval=-1.0, maxval=1.0)
+        direction = jnp.stack([jnp.cos(theta), jnp.sin(theta), jnp.zeros_like(theta)], axis=1)
+        heading = theta + offset
+    else:
+        v = jax.random.normal(k_dir, (n_tasks, 3))
+        direction = v / jnp.linalg.norm(v, axis=1, keepdims=True)
+        heading = jnp.zeros(n_tasks)
+    goal = jnp.asarray(start) + distance * direction
+    return TaskData(
+        q_init=jnp.broadcast_to(q0, (n_tasks, ch.nq)),
+        v_init=jnp.zeros((n_tasks, ch.nv), q0.dtype),
+        goal=goal.astype(q0.dtype),
+        heading=heading.astype(q0.dtype),
+    )
+
+
+def _root_position(ch: Character, q) -> np.ndarray:
+    import mujoco
+
+    d = mujoco.MjData(ch.mj_model)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(ch.mj_model, d)
+    return np.array(d.xpos[ch.root_body])

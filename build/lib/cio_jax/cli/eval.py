@@ -1,0 +1,206 @@
+"""`cio-eval checkpoint=<path>`: held-out test rollouts of a trained policy.
+
+Writes into the Hydra run dir:
+    eval.json     n_rollouts, success_rate, fall_rate, root_force_ratio (mean over rollouts),
+                  joint_position_error {mean, std}, step_ms (median control step),
+                  first_goal {distance_at_switch_median, reached_rate}, per-rollout values,
+                  the test-error curve over training checkpoints, timing, and
+                  `training_tasks`: the training segments' own starts and goals executed
+                  with the policy and by replaying the optimised actions (fit vs. execution)
+    errors.png    training error (from the run's metrics.jsonl) and test joint position error
+                  over outer iterations
+    rollouts.gif  a few rollouts; the green goal jumps at `switch_step`
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import time
+
+import numpy as np
+from omegaconf import DictConfig
+
+from cio_jax.cli.common import hydra_entry, require, write_json
+from cio_jax.config.build import load_run
+from cio_jax.config.runtime import configure_jax
+from cio_jax.joint import checkpoint as checkpoint_lib
+
+def _curve_checkpoints(ckpt: pathlib.Path, count: int) -> list[pathlib.Path]:
+    files = sorted((ckpt.parent / "checkpoints").glob(f"iter_*{checkpoint_lib.SUFFIX}"))
+    if count <= 0 or not files:
+        return []
+    pick = np.unique(np.linspace(0, len(files) - 1, min(count, len(files))).round().astype(int))
+    return [files[i] for i in pick]
+
+
+def _plot(train_rows, curve, path: pathlib.Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax1 = plt.subplots(figsize=(6, 3.5))
+    if train_rows:
+        ax1.semilogy([r["iteration"] for r in train_rows], [r["train_error"] for r in train_rows],
+                     color="tab:blue", label="training error ‖a − π(s)‖²")
+    ax1.set_xlabel("outer iteration")
+    ax1.set_ylabel("training error", color="tab:blue")
+    ax2 = ax1.twinx()
+    if curve:
+        # log scale: an early checkpoint's diverging rollouts can be orders of magnitude off
+        ax2.semilogy([c["iteration"] for c in curve], [c["joint_position_error"] for c in curve], "o-",
+                     color="tab:red", label="test joint position error")
+    ax2.set_ylabel("test joint position error (rad)", color="tab:red")
+    fig.legend(loc="upper center", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _training_tasks(setup, ecfg, state, success_radius: float, fall_ratio: float) -> dict:
+    """The training segments executed by the policy, by replaying their own actions and by
+    that replay through the feedback gains (`evaluate.training_task_check`), summarised."""
+    from cio_jax.evaluation import evaluate
+
+    check = evaluate.training_task_check(setup, ecfg, state)
+    horizon = setup.config.horizon
+    drift_steps = [k for k in (5, 10, 20, 40) if k <= horizon]
+    training_tasks = {
+        "n": int(check.policy_final_distance.shape[0]),
+        "trajectory_final_distance_median": float(np.median(check.trajectory_final_distance)),
+        "policy_final_distance_median": float(np.median(check.policy_final_distance)),
+        "replay_final_distance_median": float(np.median(check.replay_final_distance)),
+        "policy_success_rate": float(np.mean(check.policy_final_distance <= success_radius)),
+        "policy_drift_median": {str(k): float(np.median(check.policy_drift[:, k])) for k in drift_steps},
+        "replay_drift_median": {str(k): float(np.median(check.replay_drift[:, k])) for k in drift_steps},
+        "feedback_final_distance_median": float(np.median(check.feedback_final_distance)),
+        "feedback_drift_median": {str(k): float(np.median(check.feedback_drift[:, k])) for k in drift_steps},
+        "fall_rate": ({k: float(np.mean(v < fall_ratio)) for k, v in check.min_height_ratio.items()}
+                      if setup.ch.spec.goal_space == "horizontal" else None),
+    }
+    print(f"[cio-eval] training tasks: final distance median {training_tasks['policy_final_distance_median']:.3f} m "
+          f"with the policy, {training_tasks['replay_final_distance_median']:.3f} m replaying the optimised "
+          f"actions ({training_tasks['feedback_final_distance_median']:.3f} m with the feedback gains), "
+          f"{training_tasks['trajectory_final_distance_median']:.3f} m for the trajectories; falls "
+          f"{training_tasks['fall_rate']}", flush=True)
+    return training_tasks
+
+
+def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
+    configure_jax(cfg.x64, cfg.get("compilation_cache"))
+    import jax
+
+    from cio_jax.evaluation import evaluate
+    from cio_jax.model import render
+
+    require(cfg.checkpoint is not None, "checkpoint=<run dir>/checkpoint.msgpack is required")
+    ckpt = pathlib.Path(str(cfg.checkpoint)).expanduser()
+    require(ckpt.is_file(), f"checkpoint: no file {str(ckpt)!r}")
+    require(isinstance(cfg.n_rollouts, int) and cfg.n_rollouts >= 1, f"n_rollouts must be an integer >= 1, got {cfg.n_rollouts!r}")
+    train_cfg, setup, ecfg, state, meta = load_run(ckpt, cfg.execution)
+    ch, ocfg = setup.ch, setup.config
+    template = state
+    horizon = ocfg.horizon
+    steps = int(cfg.steps) if cfg.steps is not None else 2 * horizon + horizon // 2
+    switch = int(cfg.switch_step) if cfg.switch_step is not None else horizon
+    try:
+        cases = evaluate.make_test_cases(ch, jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 7919), cfg.n_rollouts,
+                                         steps, switch, train_cfg.distance, train_cfg.max_heading_offset_deg,
+                                         cfg.joint_noise)
+    except ValueError as e:
+        raise SystemExit(f"config error: {e}") from None
+    print(f"[cio-eval] {ch.name}: {cfg.n_rollouts} test rollouts of {steps} steps, goal jumps at step {switch}; "
+          f"checkpoint {ckpt} (outer iteration {int(state.iteration)})", flush=True)
+    rollout = evaluate.rollout_function(ch, ocfg.policy, ecfg, ocfg.n_memory)
+    t0 = time.perf_counter()
+    ro = rollout(state.policy, setup.weights, cases.q_init, cases.goals, cases.headings)
+    jax.block_until_ready(ro)
+    rollout_s = time.perf_counter() - t0
+    rm = evaluate.rollout_metrics(ch, ro, cases, cfg.success_radius, cfg.fall_ratio)
+    bad = ~np.isfinite(rm.final_goal_distance)
+    if bad.any():
+        print(f"[cio-eval] warning: rollouts {np.flatnonzero(bad).tolist()} became non-finite", flush=True)
+    step_ms = evaluate.step_time_ms(ch, ocfg.policy, ecfg, setup.weights, state.policy, cases.q_init[0],
+                                    cases.goals[0, 0], cases.headings[0, 0], ocfg.n_memory)
+    first_reached = float(np.mean(rm.first_goal_distance <= cfg.success_radius))
+    print(f"[cio-eval] success {np.mean(rm.success):.2f}, first goal reached by the jump "
+          f"{first_reached:.2f}, falls {np.mean(rm.fell):.2f} (walkers only), "
+          f"root force ratio {np.nanmean(rm.root_force_ratio):.4f}, control step {step_ms:.2f} ms", flush=True)
+
+    n_ref = min(int(cfg.n_reference), cfg.n_rollouts)
+    ref_iters = int(cfg.reference_iterations if cfg.reference_iterations is not None else train_cfg.iterations)
+    first = evaluate.TestCases(cases.q_init[:n_ref], cases.goals[:n_ref, :horizon], cases.headings[:n_ref, :horizon], switch)
+    print(f"[cio-eval] reference: CIO of {n_ref} test starts to their first goal ({ref_iters} iterations)...", flush=True)
+    t1 = time.perf_counter()
+    cache = cfg.get("reference_cache")
+    ref, reference_cached = evaluate.cached_reference_trajectories(
+        cache, ch, first, horizon, ref_iters, setup.weights, setup.config.continuation_start,
+        setup.config.continuation_ramp)
+    jax.block_until_ready(ref)
+    reference_s = time.perf_counter() - t1
+    if reference_cached:
+        print(f"[cio-eval] reference: loaded from the cache {cache}", flush=True)
+    jpe = evaluate.joint_position_error(ch, ro.q[:n_ref], ref.q)
+    # the same error of a character that holds its start pose: the level a policy must beat
+    still = evaluate.joint_position_error(ch, np.repeat(np.asarray(first.q_init)[:, None], ref.q.shape[1], 1), ref.q)
+
+    curve = []
+    for path in _curve_checkpoints(ckpt, int(cfg.curve_checkpoints)):
+        st, m = checkpoint_lib.load(path, template)
+        r = rollout(st.policy, setup.weights, first.q_init, first.goals, first.headings)
+        e = evaluate.joint_position_error(ch, r.q, ref.q)
+        curve.append({"iteration": int(m["iteration"]), "joint_position_error": float(np.nanmean(e)),
+                      "checkpoint": str(path)})
+        print(f"[cio-eval] test error at outer iteration {m['iteration']}: {np.nanmean(e):.4f} rad", flush=True)
+
+    training_tasks = _training_tasks(setup, ecfg, state, cfg.success_radius, cfg.fall_ratio) if cfg.training_tasks else None
+
+    walker = ch.spec.goal_space == "horizontal"
+    train_rows = []
+    metrics_path = ckpt.parent / "metrics.jsonl"
+    if metrics_path.exists():
+        train_rows = [json.loads(line) for line in metrics_path.read_text().splitlines() if line]
+    _plot(train_rows, curve, out_dir / "errors.png")
+
+    result = {
+        "checkpoint": str(ckpt), "character": ch.name, "ablation": train_cfg.get("ablation_name", "full"),
+        "iteration": int(state.iteration), "seed": cfg.seed,
+        "n_rollouts": cfg.n_rollouts, "steps": steps, "switch_step": switch,
+        "success_rate": float(np.mean(rm.success)), "fall_rate": float(np.mean(rm.fell)) if walker else None,
+        "root_force_ratio": float(np.nanmean(rm.root_force_ratio)),
+        "joint_position_error": {"mean": float(np.nanmean(jpe)), "std": float(np.nanstd(jpe)), "n": n_ref},
+        "joint_position_error_hold_still": {"mean": float(np.mean(still)), "std": float(np.std(still))},
+        "step_ms": step_ms,
+        "final_goal_distance": {"median": float(np.nanmedian(rm.final_goal_distance)),
+                                "max": float(np.nanmax(rm.final_goal_distance))},
+        "train_error": train_rows[-1]["train_error"] if train_rows else None,
+        "first_goal": {"distance_at_switch_median": float(np.nanmedian(rm.first_goal_distance)),
+                       "reached_rate": first_reached},
+        "rollouts": [{"final_goal_distance": float(d), "success": bool(s), "fell": bool(f),
+                      "root_force_ratio": float(r), "min_height_ratio": float(h) if walker else None,
+                      "first_goal_distance_at_switch": float(g)}
+                     for d, s, f, r, h, g in zip(*rm)],
+        "test_error_curve": curve,
+        "training_tasks": training_tasks,
+        "timing": {"rollouts_s": rollout_s, "reference_s": reference_s, "reference_cached": reference_cached},
+        "train_time_s": meta.get("train_s"),
+    }
+    write_json(out_dir / "eval.json", result)
+    if cfg.render.n_rollouts > 0:
+        k = min(cfg.render.n_rollouts, cfg.n_rollouts)
+        goals = np.concatenate([np.asarray(cases.goals[:k, :1]), np.asarray(cases.goals[:k])], axis=1)
+        frames = render.render_trajectories(ch, np.asarray(ro.q[:k]), goals, k, cfg.render.width, cfg.render.height)
+        video = render.save_video(frames, str(out_dir / f"rollouts.{cfg.render.format}"), fps=1.0 / ch.dt)
+        print(f"[cio-eval] video: {video}", flush=True)
+    print(f"[cio-eval] joint position error {result['joint_position_error']['mean']:.4f} ± "
+          f"{result['joint_position_error']['std']:.4f} rad (holding the start pose: {np.mean(still):.4f}); "
+          f"eval: {out_dir / 'eval.json'}", flush=True)
+    return result
+
+
+main = hydra_entry("eval", run)
+
+
+if __name__ == "__main__":
+    main()

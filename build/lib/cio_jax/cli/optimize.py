@@ -1,0 +1,124 @@
+"""`cio-optimize experiment=<name>`: optimise N tasks of one character, batched.
+
+Writes into the Hydra run dir: metrics.json (per-task metrics, summary, timing),
+progress.jsonl (one line per logged iteration), trajectories.npz and a video (GIF/mp4) of
+a few optimised trajectories with their goals marked.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import time
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from cio_jax.cli.common import hydra_entry, require, write_json
+from cio_jax.config.build import build_weights
+from cio_jax.config.runtime import configure_jax
+
+def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
+    configure_jax(cfg.x64, cfg.get("compilation_cache"))
+    import jax
+    import jax.numpy as jnp
+
+    from cio_jax.cio import metrics
+    from cio_jax.cio import problem
+    from cio_jax.model import render
+    from cio_jax.cio import tasks as tasks_mod
+    from cio_jax.model.character import load_character
+    from cio_jax.model.characters import spec_by_name
+
+    require(isinstance(cfg.n_tasks, int) and cfg.n_tasks >= 1, f"n_tasks must be an integer >= 1, got {cfg.n_tasks!r}")
+    require(isinstance(cfg.horizon, int) and cfg.horizon >= 2, f"horizon must be an integer >= 2, got {cfg.horizon!r}")
+    require(isinstance(cfg.iterations, int) and cfg.iterations >= 1, f"iterations must be an integer >= 1, got {cfg.iterations!r}")
+    require(cfg.render.format in ("gif", "mp4"), f"render.format must be 'gif' or 'mp4', got {cfg.render.format!r}")
+    try:
+        ch = load_character(spec_by_name(cfg.character))
+    except ValueError as e:
+        raise SystemExit(f"config error: {e}") from None
+    weights = build_weights(cfg.weights)
+    task_data = tasks_mod.sample_tasks(ch, jax.random.PRNGKey(cfg.seed), cfg.n_tasks, cfg.distance,
+                                       cfg.max_heading_offset_deg)
+    prob = problem.make_problem(ch, cfg.horizon)
+    init, step = problem.compiled_steps(prob)
+    x0 = problem.initial_trajectories(ch, task_data, cfg.horizon)
+    dtype = task_data.goal.dtype
+    scalar = jnp.asarray(1.0, dtype)
+
+    print(f"[cio-optimize] {ch.name}: N={cfg.n_tasks} tasks, T={cfg.horizon} steps of {ch.dt * 1e3:.0f} ms, "
+          f"{cfg.iterations} iterations; compiling...", flush=True)
+    t0 = time.perf_counter()
+    state0 = init.lower(x0, task_data, weights, scalar, scalar).compile()(x0, task_data, weights, scalar, scalar)
+    step.lower(state0, task_data, weights, scalar).compile()
+    compile_s = time.perf_counter() - t0
+    print(f"[cio-optimize] compiled in {compile_s:.1f} s", flush=True)
+
+    progress = (out_dir / "progress.jsonl").open("w")
+    t_start = time.perf_counter()
+
+    def log(k, state, scale):
+        if k % cfg.log_every and k != cfg.iterations - 1:
+            return
+        jax.block_until_ready(state.cost)
+        cost = np.asarray(state.cost)
+        row = {"iteration": k + 1, "elapsed_s": time.perf_counter() - t_start, "physics_scale": scale,
+               "cost_mean": float(cost.mean()), "cost_max": float(cost.max()),
+               "accepted_fraction": float(np.mean(np.asarray(state.accepted))),
+               "mu_median": float(np.median(np.asarray(state.mu)))}
+        progress.write(json.dumps(row) + "\n")
+        progress.flush()
+        print(f"[cio-optimize] it {k + 1:4d}/{cfg.iterations}  cost mean {row['cost_mean']:10.3f} "
+              f"max {row['cost_max']:10.3f}  physics x{scale:.3g}  accepted {row['accepted_fraction']:.2f}  "
+              f"{row['elapsed_s']:.1f} s", flush=True)
+
+    try:
+        state = problem.optimize_tasks(prob, ch, task_data, weights, cfg.iterations,
+                                       cfg.continuation.start, cfg.continuation.ramp_iterations,
+                                       cfg.mu0, x0=x0, callback=log)
+    except FloatingPointError as e:
+        raise SystemExit(f"[cio-optimize] stopped: {e}") from None
+    jax.block_until_ready(state.x)
+    solve_s = time.perf_counter() - t_start
+    progress.close()
+
+    np.savez(out_dir / "trajectories.npz", q=np.asarray(state.x.q), f=np.asarray(state.x.f),
+             r=np.asarray(state.x.r), goal=np.asarray(task_data.goal), heading=np.asarray(task_data.heading),
+             q_init=np.asarray(task_data.q_init), cost=np.asarray(state.cost), dt=ch.dt)
+    criteria = {k: (tuple(v) if not isinstance(v, (int, float)) else v)
+                for k, v in OmegaConf.to_container(cfg.criteria).items()}
+    per_task = metrics.batch_metrics(ch, state.x, task_data)
+    for i, m in enumerate(per_task):
+        m["task"] = i
+        m["cost"] = float(np.asarray(state.cost)[i])
+        m["passes"] = metrics.passes(m, criteria)
+    result = {
+        "character": ch.name,
+        "n_tasks": cfg.n_tasks,
+        "horizon": cfg.horizon,
+        "dt": ch.dt,
+        "seed": cfg.seed,
+        "tasks": per_task,
+        "summary": metrics.summarize(per_task, criteria),
+        "timing": {"compile_s": compile_s, "solve_s": solve_s, "iterations": cfg.iterations,
+                   "iteration_s": solve_s / cfg.iterations},
+    }
+    write_json(out_dir / "metrics.json", result)
+    if cfg.render.n_tasks > 0:
+        frames = render.render_trajectories(ch, state.x.q, task_data.goal, cfg.render.n_tasks,
+                                            cfg.render.width, cfg.render.height, forces=state.x.f)
+        video = render.save_video(frames, str(out_dir / f"{ch.name}.{cfg.render.format}"), fps=1.0 / ch.dt)
+        print(f"[cio-optimize] video: {video}")
+    s = result["summary"]
+    print(f"[cio-optimize] {s.get('n_pass', '-')} / {cfg.n_tasks} tasks pass the criteria; "
+          f"goal distance median {s['goal_distance']['median']:.3f} m; "
+          f"root force ratio median {s['root_force_ratio']['median']:.4f}; metrics: {out_dir / 'metrics.json'}")
+    return result
+
+
+main = hydra_entry("optimize", run)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,130 @@
+"""`cio-train experiment=<name>`: learn a policy with the joint method.
+
+Writes into the Hydra run dir:
+    metrics.jsonl          one line per outer step (costs, train error, gains, time)
+    checkpoint.msgpack     the latest TrainState (+ the resolved config); the final one at the end
+    checkpoints/iter_XXXXXX.msgpack   every `checkpoint_every` steps (cio-eval's test-error curve)
+    train_summary.json     compile_s, train_s, iterations, final errors
+    training.png           training curves
+`resume=true` continues from <run dir>/checkpoint.msgpack; with the same seed the result is
+identical to an uninterrupted run (the noise of step k is drawn from fold_in(seed, k)).
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import time
+
+from omegaconf import DictConfig, OmegaConf
+
+from cio_jax.cli.common import hydra_entry, require, write_json
+from cio_jax.config.build import build_setup
+from cio_jax.config.runtime import configure_jax
+
+def _plot(rows, path: pathlib.Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    it = [r["iteration"] for r in rows]
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+    ax[0].semilogy(it, [r["train_error"] for r in rows], label="train error ‖a − π(s)‖²")
+    ax[0].semilogy(it, [max(r["coupling_cost_mean"], 1e-12) for r in rows], label="coupling cost (mean)")
+    ax[0].set_xlabel("outer iteration")
+    ax[0].legend(fontsize=8)
+    ax[1].semilogy(it, [r["cio_cost_mean"] for r in rows], label="CIO cost (mean)")
+    ax[1].set_xlabel("outer iteration")
+    ax[1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
+    configure_jax(cfg.x64, cfg.get("compilation_cache"))
+    import jax
+
+    from cio_jax.joint import checkpoint, outer, training
+
+    setup, _ = build_setup(cfg)
+    ckpt_path = out_dir / f"checkpoint{checkpoint.SUFFIX}"
+    metrics_path = out_dir / "metrics.jsonl"
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    resolved["policy_frame"] = setup.ch.spec.policy_frame  # the checkpoint's frame, whatever the default later
+    train_s_before = 0.0
+    if cfg.resume and ckpt_path.is_file():
+        template = outer.init_state(setup, jax.random.PRNGKey(0))
+        state, meta = checkpoint.load(ckpt_path, template)
+        train_s_before = float(meta.get("train_s", 0.0))
+        done = int(state.iteration)
+        rows = [json.loads(line) for line in metrics_path.read_text().splitlines()] if metrics_path.exists() else []
+        rows = [r for r in rows if r["iteration"] <= done]
+        metrics_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+        print(f"[cio-train] resuming {ckpt_path} at outer iteration {done}", flush=True)
+    else:
+        require(not cfg.resume or not metrics_path.exists(),
+                f"resume=true but {ckpt_path} is missing while {metrics_path} exists")
+        state = outer.init_state(setup, jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 2))
+        rows = []
+        metrics_path.write_text("")
+    n = setup.segments.parent.shape[0]
+    ds, da = setup.sizes
+    print(f"[cio-train] {setup.ch.name}: N={n} segments ({cfg.n_trials} trials x {1 + cfg.n_branches}), "
+          f"T={cfg.horizon}, policy {cfg.policy.layers}x{cfg.policy.hidden} ({ds} -> {da}), "
+          f"ablation {cfg.get('ablation_name', 'full')}; compiling the outer step...", flush=True)
+    t0 = time.perf_counter()
+    step = outer.compiled_outer_step(setup).lower(state, outer.iteration_key(cfg.seed, 0)).compile()
+    compile_s = time.perf_counter() - t0
+    print(f"[cio-train] compiled in {compile_s:.1f} s", flush=True)
+
+    t_start = time.perf_counter()
+    log = metrics_path.open("a")
+
+    def save(st, path):
+        checkpoint.save(path, st, {"config": resolved, "iteration": int(st.iteration),
+                                   "train_s": train_s_before + time.perf_counter() - t_start})
+
+    def on_step(st, row):
+        row["elapsed_s"] = train_s_before + time.perf_counter() - t_start
+        rows.append(row)
+        log.write(json.dumps(row) + "\n")
+        log.flush()
+        k = row["iteration"]
+        if k % cfg.log_every == 0 or k == cfg.outer_iterations:
+            print(f"[cio-train] {k:5d}/{cfg.outer_iterations}  cost {row['cost_mean']:9.3f}  "
+                  f"CIO {row['cio_cost_mean']:9.3f}  coupling {row['coupling_cost_mean']:8.4f}  "
+                  f"train err {row['train_error']:.4f}  alpha {row['alpha']:g}  {row['step_s']:.2f} s/step  "
+                  f"{row['elapsed_s']:.0f} s", flush=True)
+        if k % cfg.checkpoint_every == 0 or k == cfg.outer_iterations:
+            save(st, ckpt_path)
+            save(st, out_dir / "checkpoints" / f"iter_{k:06d}{checkpoint.SUFFIX}")
+
+    try:
+        state = training.train(step, state, cfg.seed, cfg.outer_iterations, on_step)
+    except FloatingPointError as e:
+        raise SystemExit(f"[cio-train] stopped: {e}") from None
+    finally:
+        log.close()
+    save(state, ckpt_path)
+    train_s = train_s_before + time.perf_counter() - t_start
+    summary = {
+        "character": setup.ch.name, "ablation": cfg.get("ablation_name", "full"), "seed": cfg.seed,
+        "n_segments": n, "outer_iterations": cfg.outer_iterations, "compile_s": compile_s,
+        "train_s": train_s, "total_s": compile_s + train_s, "checkpoint": str(ckpt_path),
+        "final": rows[-1] if rows else None,
+    }
+    write_json(out_dir / "train_summary.json", summary)
+    if rows:
+        _plot(rows, out_dir / "training.png")
+    print(f"[cio-train] done: {cfg.outer_iterations} outer steps in {train_s:.0f} s (+{compile_s:.0f} s compile); "
+          f"final checkpoint {ckpt_path}", flush=True)
+    return summary
+
+
+main = hydra_entry("train", run)
+
+
+if __name__ == "__main__":
+    main()

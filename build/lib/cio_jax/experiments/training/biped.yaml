@@ -1,0 +1,11 @@
+# @package _global_
+# Sized for the 30-minute budget on 2 CPU cores: N = 16 segments, 250 outer steps of
+# 2 LM iterations (125 of plain CIO = 250 LM iterations, as cio-optimize, then 125 joint).
+# Measured alone: 21 min 53 s in all (compile 323 s).
+n_trials: 4
+n_branches: 3
+outer_iterations: 250
+outer:
+  warmup: 125
+  order: simultaneous   # measured (runs/train_biped_v3): 3.9 s a step instead of 7.6-8.4 s
+  gains_every: 5

@@ -1,0 +1,399 @@
+r"""Block-banded Cholesky factorisation and solves.
+
+Notation and shapes
+-------------------
+We work with a symmetric positive-definite matrix `A` of `K × K` blocks, each block
+of size `n × n` (so `A` is `(K n) × (K n)`), which is *block-banded* with
+bandwidth `b`:
+
+    A[k, j] = 0    whenever |k - j| > b.
+
+Here `A[k, j]` denotes the `(k, j)`-th `n × n` block. Because `A` is symmetric,
+`A[j, k] = A[k, j]ᵀ`, so only the lower blocks are stored:
+
+    blocks[k, d] = A[k, k - d],    blocks.shape == (K, b + 1, n, n),
+
+for `k = 0, ..., K-1` and offset `d = 0, ..., b`. `d = 0` is the diagonal. Entries
+with `k - d < 0` lie outside the matrix; they are ignored (treated as zero).
+
+The Cholesky factor `L` (with `A = L Lᵀ`, `L` block lower-triangular) has the same
+lower bandwidth `b` and is stored the same way, `blocks[k, d] = L[k, k - d]`, with
+each diagonal block `L[k, k]` lower-triangular.
+
+Right-hand sides / vectors have shape `[K, n]` (one vector) or `[K, n, m]` (`m`
+vectors), with `x[k]` the `k`-th block row.
+
+Everything is implemented with `jax.lax.scan` over block rows (or, for `matvec`
+and `to_dense`, fully vectorised), so the cost is `O(K b² n³)` for the
+factorisation and `O(K b n² m)` for solves, and all functions are jit- and
+vmap-compatible. Only the static bandwidth `b` is looped over in Python. The public
+functions are wrapped in `jax.jit` (so eager calls compile once per shape rather
+than re-tracing the scans on every call); they compose with outer `jit`/`vmap`/`grad`
+as usual.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.lax as lax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+
+
+class BandedMatrix(NamedTuple):
+    """Symmetric block-banded matrix `A` stored by its lower blocks:
+    `blocks[k, d] = A[k, k-d]`, shape `[K, b+1, n, n]`; `blocks[k, d]` for
+    `k-d < 0` must be zero (ignored).
+    """
+
+    blocks: jax.Array
+
+
+class BandedCholesky(NamedTuple):
+    """Lower block-banded factor `L` with `A = L Lᵀ`, `blocks[k, d] = L[k, k-d]`,
+    shape `[K, b+1, n, n]` (`blocks[k, 0]` lower-triangular).
+    """
+
+    blocks: jax.Array
+
+
+def _mask(blocks: jax.Array) -> jax.Array:
+    """Zero out the out-of-matrix blocks `blocks[k, d]` with `k - d < 0`."""
+    K, bp1 = blocks.shape[:2]
+    valid = jnp.arange(K)[:, None] >= jnp.arange(bp1)[None, :]
+    return jnp.where(valid[:, :, None, None], blocks, jnp.zeros((), blocks.dtype))
+
+
+def _as_matrix_rhs(rhs: jax.Array) -> tuple[jax.Array, bool]:
+    """Promote `[K, n]` to `[K, n, 1]`; return whether it was a vector."""
+    rhs = jnp.asarray(rhs)
+    if rhs.ndim == 2:
+        return rhs[..., None], True
+    if rhs.ndim == 3:
+        return rhs, False
+    raise ValueError(f"rhs must have shape [K, n] or [K, n, m], got {rhs.shape}.")
+
+
+def _shift_up(x: jax.Array, d: int) -> jax.Array:
+    """`out[k] = x[k + d]` for `k + d < K`, else zero."""
+    if d == 0:
+        return x
+    d = min(d, x.shape[0])
+    pad = jnp.zeros((d,) + x.shape[1:], x.dtype)
+    return jnp.concatenate([x[d:], pad], axis=0)
+
+
+def _shift_down(x: jax.Array, d: int) -> jax.Array:
+    """`out[k] = x[k - d]` for `k - d >= 0`, else zero."""
+    if d == 0:
+        return x
+    d = min(d, x.shape[0])
+    pad = jnp.zeros((d,) + x.shape[1:], x.dtype)
+    return jnp.concatenate([pad, x[: x.shape[0] - d]], axis=0)
+
+
+@jax.jit
+def cholesky(a: BandedMatrix) -> BandedCholesky:
+    r"""Block-banded Cholesky factorisation `A = L Lᵀ`.
+
+    Row by row (`k = 0, ..., K-1`), first the off-diagonal blocks in increasing
+    column order (`d = b, ..., 1`, i.e. columns `k-b, ..., k-1`), then the diagonal:
+
+        L[k, k-d] = (A[k, k-d] − Σ_{e=d+1..b} L[k, k-e] L[k-d, k-e]ᵀ) L[k-d, k-d]^{-T}
+        L[k, k]   = chol(A[k, k] − Σ_{e=1..b} L[k, k-e] L[k, k-e]ᵀ)
+
+    The scan carries the previous `b` block rows of `L`, initialised with identity
+    diagonal blocks and zero off-diagonal blocks; together with the zeroed
+    out-of-matrix blocks of `A` this makes the first `b` rows need no special case
+    (their out-of-matrix blocks of `L` come out exactly zero).
+
+    If `A` is not positive definite the result contains NaNs (as for
+    `jnp.linalg.cholesky`).
+
+    **Arguments:**
+
+    - `a`: the `BandedMatrix` `A`, blocks of shape `[K, b+1, n, n]`.
+
+    **Returns:**
+
+    The `BandedCholesky` factor `L`, blocks of shape `[K, b+1, n, n]`.
+    """
+    blocks = _mask(a.blocks)
+    K, bp1, n, _ = blocks.shape
+    b = bp1 - 1
+    dtype = blocks.dtype
+
+    # prev[j] is block row k-1-j of L: prev[j, e] = L[k-1-j, k-1-j-e].
+    init_row = jnp.zeros((bp1, n, n), dtype).at[0].set(jnp.eye(n, dtype=dtype))
+    init = jnp.broadcast_to(init_row, (b, bp1, n, n))
+
+    def step(prev, a_row):
+        # a_row[d] = A[k, k-d]
+        row = [None] * bp1  # row[d] = L[k, k-d]
+        for d in range(b, 0, -1):
+            prev_row = prev[d - 1]  # block row k-d: prev_row[e'] = L[k-d, k-d-e']
+            acc = a_row[d]
+            for e in range(d + 1, bp1):
+                acc = acc - row[e] @ prev_row[e - d].T
+            # X = acc L[k-d,k-d]^{-T}  <=>  L[k-d,k-d] Xᵀ = accᵀ
+            row[d] = jsl.solve_triangular(prev_row[0], acc.T, lower=True).T
+        acc = a_row[0]
+        for e in range(1, bp1):
+            acc = acc - row[e] @ row[e].T
+        row[0] = jnp.linalg.cholesky(acc)
+        row = jnp.stack(row)
+        new_prev = jnp.concatenate([row[None], prev], axis=0)[:b]
+        return new_prev, row
+
+    _, l_blocks = lax.scan(step, init, blocks)
+    return BandedCholesky(l_blocks)
+
+
+@jax.jit
+def solve_lower(l: BandedCholesky, rhs: jax.Array) -> jax.Array:
+    r"""Forward substitution: solve `L y = rhs`.
+
+        y[k] = L[k, k]^{-1} (rhs[k] − Σ_{d=1..b} L[k, k-d] y[k-d])
+
+    computed by a scan over `k` carrying `y[k-1], ..., y[k-b]` (initially zero).
+
+    **Arguments:**
+
+    - `l`: the `BandedCholesky` factor `L`.
+    - `rhs`: shape `[K, n]` or `[K, n, m]`.
+
+    **Returns:**
+
+    `y`, of the same shape as `rhs`.
+    """
+    rhs, is_vector = _as_matrix_rhs(rhs)
+    blocks = l.blocks
+    b = blocks.shape[1] - 1
+    dtype = jnp.result_type(blocks, rhs)
+    rhs = rhs.astype(dtype)
+    blocks = blocks.astype(dtype)
+
+    init = jnp.zeros((b,) + rhs.shape[1:], dtype)  # prev[j] = y[k-1-j]
+
+    def step(prev, inputs):
+        l_row, r = inputs
+        acc = r
+        for d in range(1, b + 1):
+            acc = acc - l_row[d] @ prev[d - 1]
+        y = jsl.solve_triangular(l_row[0], acc, lower=True)
+        new_prev = jnp.concatenate([y[None], prev], axis=0)[:b]
+        return new_prev, y
+
+    _, y = lax.scan(step, init, (blocks, rhs))
+    return y[..., 0] if is_vector else y
+
+
+@jax.jit
+def solve_upper(l: BandedCholesky, rhs: jax.Array) -> jax.Array:
+    r"""Backward substitution: solve `Lᵀ x = rhs`.
+
+    Since `(Lᵀ)[k, k+d] = L[k+d, k]ᵀ`,
+
+        x[k] = L[k, k]^{-T} (rhs[k] − Σ_{d=1..b} L[k+d, k]ᵀ x[k+d])
+
+    computed by a reverse scan over `k` carrying `x[k+1], ..., x[k+b]` (initially
+    zero). The blocks `L[k+d, k] = l.blocks[k+d, d]` are passed as scan inputs via
+    copies of `l.blocks[:, d]` shifted up by `d` rows (zero-padded at the end).
+
+    **Arguments:**
+
+    - `l`: the `BandedCholesky` factor `L`.
+    - `rhs`: shape `[K, n]` or `[K, n, m]`.
+
+    **Returns:**
+
+    `x`, of the same shape as `rhs`.
+    """
+    rhs, is_vector = _as_matrix_rhs(rhs)
+    blocks = l.blocks
+    b = blocks.shape[1] - 1
+    dtype = jnp.result_type(blocks, rhs)
+    rhs = rhs.astype(dtype)
+    blocks = blocks.astype(dtype)
+
+    # below[k, d] = L[k+d, k] (zero when k+d >= K); below[k, 0] = L[k, k].
+    below = jnp.stack([_shift_up(blocks[:, d], d) for d in range(b + 1)], axis=1)
+    init = jnp.zeros((b,) + rhs.shape[1:], dtype)  # nxt[j] = x[k+1+j]
+
+    def step(nxt, inputs):
+        below_k, r = inputs
+        acc = r
+        for d in range(1, b + 1):
+            acc = acc - below_k[d].T @ nxt[d - 1]
+        x = jsl.solve_triangular(below_k[0], acc, lower=True, trans="T")
+        new_nxt = jnp.concatenate([x[None], nxt], axis=0)[:b]
+        return new_nxt, x
+
+    _, x = lax.scan(step, init, (below, rhs), reverse=True)
+    return x[..., 0] if is_vector else x
+
+
+@jax.jit
+def solve(l: BandedCholesky, rhs: jax.Array) -> jax.Array:
+    r"""Solve `A x = rhs` given the factor `L` of `A = L Lᵀ`:
+    `x = L^{-T} (L^{-1} rhs)`.
+
+    **Arguments:**
+
+    - `l`: the `BandedCholesky` factor `L`, e.g. from `cholesky(a)`.
+    - `rhs`: shape `[K, n]` or `[K, n, m]`.
+
+    **Returns:**
+
+    `x`, of the same shape as `rhs`.
+    """
+    return solve_upper(l, solve_lower(l, rhs))
+
+
+@jax.jit
+def matvec(a: BandedMatrix, x: jax.Array) -> jax.Array:
+    r"""Compute `A x` using the symmetry `A[k, k+d] = A[k+d, k]ᵀ`:
+
+        (A x)[k] = Σ_{d=0..b} A[k, k-d] x[k-d] + Σ_{d=1..b} A[k+d, k]ᵀ x[k+d]
+
+    Fully vectorised over `k` (shifted copies of `x` and of the blocks).
+
+    **Arguments:**
+
+    - `a`: the `BandedMatrix` `A`.
+    - `x`: shape `[K, n]` or `[K, n, m]`.
+
+    **Returns:**
+
+    `A x`, of the same shape as `x`.
+    """
+    x, is_vector = _as_matrix_rhs(x)
+    blocks = _mask(a.blocks)
+    b = blocks.shape[1] - 1
+    out = jnp.einsum("kij,kjm->kim", blocks[:, 0], x)
+    for d in range(1, b + 1):
+        # lower part: A[k, k-d] x[k-d]
+        out = out + jnp.einsum("kij,kjm->kim", blocks[:, d], _shift_down(x, d))
+        # upper part: A[k+d, k]ᵀ x[k+d]
+        out = out + jnp.einsum(
+            "kji,kjm->kim", _shift_up(blocks[:, d], d), _shift_up(x, d)
+        )
+    return out[..., 0] if is_vector else out
+
+
+@jax.jit
+def to_dense(a: BandedMatrix | BandedCholesky) -> jax.Array:
+    """Assemble the dense `[K n, K n]` matrix.
+
+    For a `BandedMatrix` this is the full symmetric `A` (upper blocks are the
+    transposes of the stored lower ones); for a `BandedCholesky` it is the
+    lower-triangular `L`. Out-of-matrix blocks (`k - d < 0`) are ignored. Intended
+    for testing and debugging: the cost is `O(K² n²)` memory.
+    """
+    blocks = a.blocks
+    K, bp1, n, _ = blocks.shape
+    symmetric = isinstance(a, BandedMatrix)
+    dense = jnp.zeros((K, n, K, n), blocks.dtype)
+    for d in range(min(bp1, K)):
+        rows = jnp.arange(d, K)
+        cols = rows - d
+        # Advanced indices on axes 0 and 2 are separated by a slice, so the
+        # indexed shape is [len(rows), n, n].
+        dense = dense.at[rows, :, cols, :].set(blocks[d:, d])
+        if symmetric and d > 0:
+            dense = dense.at[cols, :, rows, :].set(jnp.swapaxes(blocks[d:, d], -1, -2))
+    return dense.reshape(K * n, K * n)
+
+
+@jax.jit
+def add_diagonal(a: BandedMatrix, mu) -> BandedMatrix:
+    """Return `A + mu I` (`mu` a scalar), i.e. add `mu I_n` to every diagonal block."""
+    blocks = a.blocks
+    n = blocks.shape[-1]
+    eye = jnp.eye(n, dtype=blocks.dtype)
+    return BandedMatrix(blocks.at[:, 0].add(jnp.asarray(mu, blocks.dtype) * eye))
+
+
+@jax.jit
+def inverse_band(l: BandedCholesky) -> BandedMatrix:
+    r"""The band of `Z = A⁻¹` (blocks `Z[k, k-d]`, `d ≤ b`) from the factor `L` of `A`.
+
+    `A⁻¹` is dense, but feedback gains only need its blocks near the diagonal. From
+    `Lᵀ Z = L⁻¹` (block lower-triangular, diagonal `L[i, i]⁻¹`) the backward recursion
+    (Takahashi's selected inversion) over block rows `i = K-1, …, 0` is
+
+        Z[i, j] = −L[i, i]^{-T} Σ_{k=i+1..i+b} L[k, i]ᵀ Z[k, j]                 (j = i+1 … i+b)
+        Z[i, i] =  L[i, i]^{-T} (L[i, i]⁻¹ − Σ_{k=i+1..i+b} L[k, i]ᵀ Z[i, k]ᵀ)
+
+    which only reads `Z` inside the band of the rows below: cost `O(K b² n³)`, like the
+    factorisation. The scan carries the `b × b` window `Z[i+1 … i+b, i+1 … i+b]`.
+
+    **Returns:** a `BandedMatrix` holding the band of `A⁻¹` (same storage as `A`).
+    """
+    blocks = _mask(l.blocks)
+    K, bp1, n, _ = blocks.shape
+    b = bp1 - 1
+    dtype = blocks.dtype
+    eye = jnp.eye(n, dtype=dtype)
+    if b == 0:
+        inv = jax.vmap(lambda d: jsl.solve_triangular(d, eye, lower=True))(blocks[:, 0])
+        return BandedMatrix(jnp.einsum("kji,kjl->kil", inv, inv)[:, None])
+    # below[i, p] = L[i+1+p, i] (zero past the last row)
+    padded = jnp.concatenate([blocks, jnp.zeros((b,) + blocks.shape[1:], dtype)], axis=0)
+    below = jnp.stack([padded[1 + p: K + 1 + p, 1 + p] for p in range(b)], axis=1)  # [K, b, n, n]
+
+    def step(window, inputs):
+        diag, g = inputs  # L[i, i] [n, n], L[i+1+p, i] [b, n, n]
+        # U[q] = Z[i, i+1+q] = −L_ii^{-T} Σ_p g[p]ᵀ W[p, q]
+        # one triangular solve per row (L_ii⁻¹), the rest are products: independent
+        # batched LAPACK calls running concurrently can deadlock jaxlib's CPU pool
+        inv_diag = jsl.solve_triangular(diag, eye, lower=True)
+        sums = jnp.einsum("pji,pqjk->qik", g, window)
+        upper = -jnp.einsum("ji,qjk->qik", inv_diag, sums)
+        rhs = inv_diag - jnp.einsum("pji,pkj->ik", g, upper)
+        z_ii = inv_diag.T @ rhs
+        z_ii = 0.5 * (z_ii + z_ii.T)
+        new = jnp.zeros_like(window)
+        new = new.at[0, 0].set(z_ii)
+        new = new.at[0, 1:].set(upper[: b - 1])
+        new = new.at[1:, 0].set(jnp.swapaxes(upper[: b - 1], -1, -2))
+        new = new.at[1:, 1:].set(window[: b - 1, : b - 1])
+        return new, (z_ii, upper)
+
+    window0 = jnp.zeros((b, b, n, n), dtype)
+    _, (diag_z, upper_z) = lax.scan(step, window0, (blocks[:, 0], below), reverse=True)
+    # Z[k, k-d] = Z[k-d, k]ᵀ = upper_z[k-d, d-1]ᵀ
+    out = [diag_z]
+    for d in range(1, b + 1):
+        out.append(_shift_down(jnp.swapaxes(upper_z[:, d - 1], -1, -2), d))
+    return BandedMatrix(jnp.stack(out, axis=1))
+
+
+def spd_solve(a, b) -> jax.Array:
+    """x = a⁻¹ b for a symmetric positive-definite a [m, m], b [m, k], by a Cholesky
+    factorisation written in plain JAX ops (`lax.fori_loop` over columns).
+
+    Not `jnp.linalg.solve`: jaxlib 0.10's CPU LAPACK kernels split a batch over XLA's
+    intra-op thread pool and block until it is done, and two such batched calls running
+    concurrently in one program deadlock a 2-thread pool (observed in the outer step)."""
+    m = a.shape[-1]
+    idx = jnp.arange(m)
+
+    def column(j, l):
+        prev = jnp.where(idx < j, l[j], 0.0)  # L[j, :j]
+        d = jnp.sqrt(a[j, j] - prev @ prev)
+        col = (a[:, j] - l @ prev) / d
+        col = jnp.where(idx > j, col, jnp.where(idx == j, d, 0.0))
+        return l.at[:, j].set(col)
+
+    l = jax.lax.fori_loop(0, m, column, jnp.zeros_like(a))
+
+    def forward(i, y):  # L y = b
+        return y.at[i].set((b[i] - l[i] @ jnp.where(idx[:, None] < i, y, 0.0)) / l[i, i])
+
+    def backward(k, x):  # Lᵀ x = y
+        i = m - 1 - k
+        return x.at[i].set((y[i] - l[:, i] @ jnp.where(idx[:, None] > i, x, 0.0)) / l[i, i])
+
+    y = jax.lax.fori_loop(0, m, forward, jnp.zeros_like(b))
+    return jax.lax.fori_loop(0, m, backward, jnp.zeros_like(b))

@@ -1,0 +1,154 @@
+"""Physical-plausibility and task metrics of optimised trajectories.
+
+For one task with S = T + 1 steps (physics acts at t = 1 … T−1):
+    goal_distance        m, root to goal at T (horizontal for walkers, 3D for swimmers)
+    heading_error_deg    |heading(T) − goal heading| (walkers)
+    root_force_ratio     RMS_t ‖τ_root,lin‖ / (m g)
+    root_torque_ratio    RMS_t ‖τ_root,ang‖ / (m g h),  h = standing root height
+                         (floating characters: half the model extent)
+    max_penetration      m, deepest contact point below the ground
+    distant_force_fraction   share of Σ‖f‖ applied at points more than 2 cm above ground
+    friction_violation_fraction  share of Σ‖f‖ at points outside the friction cone
+                         (‖f_t‖ > μ f_n + 1 % of ‖f‖)
+    min_height_ratio     min_t root height / standing height (walkers)
+    max_tilt_deg         max_t angle between the root's z axis and the vertical (walkers)
+    swing_steps          per foot (body), the longest run of steps with all its points
+                         above 2 cm
+    flight_steps         steps with every contact point above 2 cm (hops)
+    swings_disjoint      the feet's longest swings happen at different times (walking)
+Keys that do not apply to a character are None.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cio_jax.model import configuration
+from cio_jax.cio import costs
+from cio_jax.model import physics
+from cio_jax.model.character import Character
+from cio_jax.cio.costs import TaskData
+from cio_jax.model.trajectory import Trajectory
+
+CONTACT_DISTANCE = 0.02  # m: a point higher than this is "not in contact"
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _evaluate(ch: Character, x: Trajectory):
+    """Per-step physics of one trajectory: tau [T−1, nv], contact heights [S, C],
+    root position [S, 3] and rotation [S, 3, 3]."""
+    q = x.q
+    v = jax.vmap(lambda a, b: configuration.difference(ch, a, b))(q[:-1], q[1:]) / ch.dt
+    acc = (v[1:] - v[:-1]) / ch.dt
+    ph = jax.vmap(lambda qq, vv, aa, ff: physics.step_physics(ch, qq, vv, aa, ff))(
+        q[1:-1], v[:-1], acc, x.f[1:-1])
+    kin = jax.vmap(lambda qq: physics.forward_kinematics(ch, qq))(q)
+    contact = jax.vmap(lambda d: physics.contact_points(ch, d))(kin) if ch.n_contacts else jnp.zeros((q.shape[0], 0, 3))
+    return ph.tau, contact, kin.xpos[:, ch.root_body], kin.xmat[:, ch.root_body]
+
+
+def _longest_run(mask: np.ndarray) -> tuple[int, int]:
+    """(length, first step) of the longest run of True in `mask`."""
+    best, best_start, run = 0, -1, 0
+    for t, m in enumerate(mask):
+        run = run + 1 if m else 0
+        if run > best:
+            best, best_start = run, t - run + 1
+    return best, best_start
+
+
+def task_metrics(ch: Character, x: Trajectory, task: TaskData) -> dict[str, Any]:
+    """Metrics of one task's trajectory (unbatched arrays)."""
+    tau, contact, root_pos, root_rot = (np.asarray(a) for a in _evaluate(ch, x))
+    mg = ch.total_mass * 9.81
+    mgh = mg * ch.length_scale
+    walker = ch.spec.goal_space == "horizontal"
+    goal = np.asarray(task.goal)
+    if walker:
+        goal_distance = float(np.linalg.norm(root_pos[-1, :2] - goal[:2]))
+        heading = math.atan2(root_rot[-1, 1, 0], root_rot[-1, 0, 0])
+        err = (heading - float(task.heading) + math.pi) % (2 * math.pi) - math.pi
+        heading_error = abs(math.degrees(err))
+    else:
+        goal_distance = float(np.linalg.norm(root_pos[-1] - goal))
+        heading_error = None
+    rot = costs.rotational_dofs(ch)[ch.root_dofs]
+    lin, ang = tau[:, ch.root_dofs][:, ~rot], tau[:, ch.root_dofs][:, rot]
+    out: dict[str, Any] = {
+        "goal_distance": goal_distance,
+        "heading_error_deg": heading_error,
+        "root_force_ratio": float(np.sqrt(np.mean(np.sum(lin**2, axis=1))) / mg),
+        "root_torque_ratio": float(np.sqrt(np.mean(np.sum(ang**2, axis=1))) / mgh) if ang.shape[1] else None,
+        "max_penetration": None,
+        "distant_force_fraction": None,
+        "friction_violation_fraction": None,
+        "min_height_ratio": float(root_pos[:, 2].min() / ch.standing_height) if walker else None,
+        "max_tilt_deg": float(np.degrees(np.arccos(np.clip(root_rot[:, 2, 2], -1, 1))).max()) if walker else None,
+        "swing_steps": None,
+        "flight_steps": None,
+        "swings_disjoint": None,
+    }
+    if ch.n_contacts:
+        height = contact[..., 2]  # [S, C]
+        f = np.asarray(x.f)[1:-1]
+        mag = np.linalg.norm(f, axis=-1)
+        total = mag.sum() + 1e-12
+        ft = np.linalg.norm(f[..., :2], axis=-1)
+        outside = ft > ch.spec.friction * f[..., 2] + 0.01 * mag
+        out["max_penetration"] = float(max(0.0, -height.min()))
+        out["distant_force_fraction"] = float(mag[height[1:-1] > CONTACT_DISTANCE].sum() / total)
+        out["friction_violation_fraction"] = float(mag[outside].sum() / total)
+        names = [ch.mj_model.body(int(b)).name for b in ch.contact_body]
+        airborne = height > CONTACT_DISTANCE  # [S, C]
+        runs = {foot: _longest_run(np.all(airborne[:, [i for i, n in enumerate(names) if n == foot]], axis=1))
+                for foot in dict.fromkeys(names)}
+        intervals = [set(range(start, start + length)) for length, start in runs.values()]
+        out["swing_steps"] = {foot: length for foot, (length, _) in runs.items()}
+        out["flight_steps"] = int(np.all(airborne, axis=1).sum())
+        out["swings_disjoint"] = bool(all(not (a & b) for i, a in enumerate(intervals) for b in intervals[i + 1:]))
+    return out
+
+
+def batch_metrics(ch: Character, xs: Trajectory, tasks: TaskData) -> list[dict[str, Any]]:
+    n = tasks.goal.shape[0]
+    return [task_metrics(ch, jax.tree.map(lambda a: a[i], xs), jax.tree.map(lambda a: a[i], tasks)) for i in range(n)]
+
+
+def passes(m: dict[str, Any], criteria: dict[str, Any]) -> bool:
+    """Does one task meet `criteria` ({metric: ("<=" | ">=", bound)}, plus "min_swing_steps":
+    every foot swings at least that many steps, the feet's longest swings disjoint)?"""
+    for key, rule in criteria.items():
+        if key == "min_swing_steps":
+            swings = m["swing_steps"] or {}
+            if not swings or min(swings.values()) < rule or not m["swings_disjoint"]:
+                return False
+            continue
+        op, bound = rule
+        value = m.get(key)
+        if value is None:
+            continue
+        if (op == "<=" and value > bound) or (op == ">=" and value < bound):
+            return False
+    return True
+
+
+def summarize(per_task: list[dict[str, Any]], criteria: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Mean, median and worst of each scalar metric, and how many tasks pass `criteria`."""
+    summary: dict[str, Any] = {"n_tasks": len(per_task)}
+    for key in per_task[0]:
+        if key == "task":
+            continue
+        vals = [m[key] for m in per_task if isinstance(m[key], (int, float)) and not isinstance(m[key], bool)]
+        if vals:
+            summary[key] = {"mean": float(np.mean(vals)), "median": float(np.median(vals)),
+                            "min": float(np.min(vals)), "max": float(np.max(vals))}
+    if criteria:
+        summary["criteria"] = {k: list(v) if isinstance(v, tuple) else v for k, v in criteria.items()}
+        summary["n_pass"] = int(sum(passes(m, criteria) for m in per_task))
+    return summary

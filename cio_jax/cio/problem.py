@@ -1,0 +1,120 @@
+"""Character + horizon + tasks → a `BandedLeastSquares` problem; solve N tasks at once.
+
+Steps S = T + 1 (T = `horizon`). Terms (width, steps they start at):
+    initial   (2, {0})            soft initial pose and velocity
+    dynamics  (3, {0 … T−2})      physics at t = 1 … T−1 (uses q^{t−1}, q^t, q^{t+1}, f^t)
+    step      (1, {0 … T})        force, joint-limit, posture and memory regularisers
+    final     (2, {T−1})          goal position, heading, final velocity
+so the Gauss–Newton Hessian is block-banded with bandwidth 2.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cio_jax.cio import costs
+from cio_jax import solver
+from cio_jax.model import trajectory
+from cio_jax.model.character import Character
+from cio_jax.cio.costs import CostParams, CostWeights, TaskData
+from cio_jax.model.trajectory import Trajectory
+from cio_jax.config.checks import at_least
+
+
+def make_problem(ch: Character, horizon: int, n_memory: int = 0) -> solver.BandedLeastSquares:
+    """The trajectory optimisation problem of `ch` over T = `horizon` steps."""
+    horizon, n_memory = at_least("horizon", horizon, 2, " steps"), at_least("n_memory", n_memory, 0)
+    T, nv, nf = horizon, ch.nv, 3 * ch.n_contacts
+    n = trajectory.tangent_size(ch, n_memory)
+    q_only = np.zeros(n, bool)
+    q_only[:nv] = True
+    q_and_f = q_only.copy()
+    q_and_f[nv:nv + nf] = True
+    terms = (
+        solver.WindowTerm("initial", 2, (0,), functools.partial(costs.initial_residual, ch),
+                          np.stack([q_only, q_only])),
+        solver.WindowTerm("dynamics", 3, tuple(range(T - 1)), functools.partial(costs.dynamics_residual, ch),
+                          np.stack([q_only, q_and_f, q_only])),
+        solver.WindowTerm("step", 1, tuple(range(T + 1)), functools.partial(costs.step_residual, ch, T)),
+        solver.WindowTerm("final", 2, (T - 1,), functools.partial(costs.final_residual, ch),
+                          np.stack([q_only, q_only])),
+    )
+    return solver.BandedLeastSquares(
+        n_steps=T + 1,
+        tangent_size=n,
+        retract=functools.partial(trajectory.retract, ch),
+        terms=terms,
+    )
+
+
+def continuation(iteration, start: float, ramp_iterations: int):
+    """Physics scale: geometric ramp from `start` to 1 over `ramp_iterations` (ours).
+    A Python int gives a float; a traced iteration (inside jit) gives an array."""
+    if ramp_iterations <= 0 or start >= 1.0:
+        return 1.0
+    if isinstance(iteration, int):
+        return float(min(1.0, start ** max(0.0, 1.0 - iteration / ramp_iterations)))
+    return jnp.minimum(1.0, start ** jnp.maximum(0.0, 1.0 - iteration / ramp_iterations))
+
+
+def batched_iterate(problem: solver.BandedLeastSquares):
+    """jit(vmap(iterate)) over tasks: (state[N], tasks[N], weights, scale) → state[N]."""
+
+    def one(state, task, weights, scale):
+        return solver.iterate(problem, state, CostParams(task, weights, scale))
+
+    return jax.jit(jax.vmap(one, in_axes=(0, 0, None, None)))
+
+
+def batched_init(problem: solver.BandedLeastSquares):
+    def one(x, task, weights, scale, mu):
+        return solver.init(problem, x, CostParams(task, weights, scale), mu)
+
+    return jax.jit(jax.vmap(one, in_axes=(0, 0, None, None, None)))
+
+
+def initial_trajectories(ch: Character, tasks: TaskData, horizon: int, n_memory: int = 0) -> Trajectory:
+    """Trivial initialisation for every task: stand still at q_init, no forces."""
+    return jax.vmap(lambda q: trajectory.standing(ch, q, horizon, n_memory))(tasks.q_init)
+
+
+@functools.lru_cache(maxsize=16)
+def compiled_steps(problem: solver.BandedLeastSquares):
+    """(init, iterate) for a batch of tasks, jitted once per problem."""
+    return batched_init(problem), batched_iterate(problem)
+
+
+def optimize_tasks(problem: solver.BandedLeastSquares, ch: Character, tasks: TaskData,
+                   weights: CostWeights = CostWeights(), iterations: int = 100,
+                   continuation_start: float = 1.0, ramp_iterations: int = 0, mu0: float = 1e-2,
+                   x0: Trajectory | None = None, callback=None) -> solver.SolverState:
+    """Optimise all tasks at once from the trivial initialisation (or `x0`).
+
+    Each iteration is one call of the compiled, vmapped LM step. `callback(k, state,
+    physics_scale)` runs after iteration k (progress, logging); a non-finite cost stops
+    the run with an error naming the iteration and the tasks.
+    """
+    weights.validate()
+    if not isinstance(iterations, int) or iterations < 0:
+        raise ValueError(f"iterations: must be an integer >= 0, got {iterations!r}")
+    horizon = problem.n_steps - 1
+    if x0 is None:
+        x0 = initial_trajectories(ch, tasks, horizon, int(problem.tangent_size - trajectory.tangent_size(ch, 0)))
+    init, step = compiled_steps(problem)
+    dtype = tasks.goal.dtype
+    scale0 = continuation(0, continuation_start, ramp_iterations)
+    state = init(x0, tasks, weights, jnp.asarray(scale0, dtype), jnp.asarray(mu0, dtype))
+    for k in range(iterations):
+        scale = continuation(k, continuation_start, ramp_iterations)
+        state = step(state, tasks, weights, jnp.asarray(scale, dtype))
+        bad = ~np.isfinite(np.asarray(state.cost))
+        if bad.any():
+            raise FloatingPointError(
+                f"non-finite cost at iteration {k} in tasks {np.flatnonzero(bad).tolist()}")
+        if callback is not None:
+            callback(k, state, scale)
+    return state

@@ -1,0 +1,64 @@
+"""Lift and drag on flat plates (fins, wings), our own model in JAX.
+
+MJX implements only MuJoCo's inertia-box fluid model (drag, no lift) and ignores the
+ellipsoid model, so we model each fluid segment (a box geom)
+as a flat plate with unit normal n (its thinnest axis) and area A (the product of its two
+longer full extents), moving with velocity v through still fluid of density ρ. With
+α the angle of attack (sin α = v̂·n), flat-plate theory gives
+
+    C_D(α) = C_D0 + 2 sin²α,   C_L(α) = 2 sin α cos α,
+    F = −½ ρ A |v|² (C_D v̂ + C_L ℓ̂),   ℓ̂ ⊥ v̂ in the plane of v̂ and n,
+
+and the 2 sin² / 2 sin cos part collapses to a pressure force along the normal:
+
+    F = −ρ A |v| (v·n) n − ½ ρ A C_D0 |v| v.
+
+The force acts at the plate's centre; its generalized force is J_pᵀ F.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from cio_jax.model.character import Character
+
+PARASITIC_DRAG = 0.05  # C_D0: skin friction of a thin plate
+
+
+def plate_force(velocity, normal, area, density, parasitic_drag=PARASITIC_DRAG):
+    """Fluid force [3] on a plate moving at `velocity` [3] with unit `normal` [3]."""
+    speed = jnp.sqrt(jnp.sum(velocity**2) + 1e-12)
+    normal_speed = jnp.dot(velocity, normal)
+    pressure = -density * area * speed * normal_speed * normal
+    skin = -0.5 * density * area * parasitic_drag * speed * velocity
+    return pressure + skin
+
+
+def plate_geometry(ch: Character) -> tuple[np.ndarray, np.ndarray]:
+    """Per fluid geom: the index of its normal axis [G] and its area [G] (m²)."""
+    size = ch.mj_model.geom_size[ch.fluid_geom]  # half extents [G, 3]
+    axis = np.argmin(size, axis=1)
+    area = 4.0 * np.prod(size, axis=1) / size[np.arange(len(axis)), axis]
+    return axis.astype(np.int32), area
+
+
+def generalized_force(ch: Character, d: mjx.Data, qvel) -> jax.Array:
+    """Σ_g J_p(g)ᵀ F_g [nv]; `d` must hold the kinematics and com frames of the current
+    pose (`physics.forward_kinematics`, or any pass that ran `com_pos`)."""
+    if ch.fluid_geom.size == 0:
+        return jnp.zeros(ch.nv, dtype=qvel.dtype)
+    axis, area = plate_geometry(ch)
+    body = ch.mj_model.geom_bodyid[ch.fluid_geom]
+
+    def one(g, ax, a, b):
+        pos = d.geom_xpos[g]
+        normal = d.geom_xmat[g][:, ax]
+        jacp, _ = mjx.jac(ch.mjx_model, d, pos, b)
+        force = plate_force(jacp.T @ qvel, normal, a, ch.spec.medium_density)
+        return jacp @ force
+
+    return jax.vmap(one)(jnp.asarray(ch.fluid_geom), jnp.asarray(axis),
+                         jnp.asarray(area), jnp.asarray(body)).sum(0)

@@ -1,0 +1,168 @@
+"""Least squares on residuals that are local in time: the problem, its Jacobians, its Hessian.
+
+The problem knows no physics. Its variables are S steps, each a pytree `step` with a
+tangent of size n and a retraction `step ⊕ δ`. Its residual is a sum of `WindowTerm`s:
+a term of width w is evaluated at a fixed list of start steps s, on the window
+X[s : s + w], and returns a vector r_s. The cost is
+
+    C(X) = ½ Σ_terms Σ_s ‖r_s(X[s : s+w])‖²
+
+Each r_s depends on w consecutive steps only, so the Gauss–Newton Hessian JᵀJ is
+block-banded with bandwidth b = max(w) − 1 (`linalg/banded.py` factors it in O(S)).
+
+Jacobians are exact (forward-mode autodiff w.r.t. the tangent at δ = 0). `params` is any
+pytree the terms read (task data, weights, a policy); the solver passes it through, so
+extra terms (policy coupling, proximal) plug in with `with_terms` without changing it.
+
+Shapes: S steps, n tangent size, b bandwidth; Hessian blocks [S, b + 1, n, n].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cio_jax.linalg import banded
+
+Params = Any
+Step = Any
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class WindowTerm:
+    """r(window, s, params) [m] on windows X[s : s + width] for s in `starts` (s is passed
+    as an integer array, so terms may depend on time).
+
+    `tangent_mask` [width, n] (bool, optional) marks the tangent entries the residual can
+    depend on; the Jacobian is only propagated along those (a static sparsity pattern).
+    """
+
+    name: str
+    width: int
+    starts: tuple[int, ...]
+    fn: Callable[[Step, jax.Array, Params], jax.Array]
+    tangent_mask: np.ndarray | None = None
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class BandedLeastSquares:
+    n_steps: int
+    tangent_size: int
+    retract: Callable[[Step, jax.Array], Step]
+    terms: tuple[WindowTerm, ...]
+
+    @property
+    def bandwidth(self) -> int:
+        return max(t.width for t in self.terms) - 1
+
+    def with_terms(self, *extra: WindowTerm) -> "BandedLeastSquares":
+        """The same problem with extra residual terms (e.g. policy coupling, proximal)."""
+        return dataclasses.replace(self, terms=self.terms + tuple(extra))
+
+    def __post_init__(self):
+        for t in self.terms:
+            if not 1 <= t.width <= self.n_steps:
+                raise ValueError(f"term {t.name!r}: width must be in 1..{self.n_steps}, got {t.width}")
+            if any(s < 0 or s + t.width > self.n_steps for s in t.starts):
+                raise ValueError(f"term {t.name!r}: windows must lie in steps 0..{self.n_steps - 1}")
+
+
+class Linearization(NamedTuple):
+    cost: jax.Array  # scalar
+    gradient: jax.Array  # [S, n]  Jᵀ r
+    hessian: banded.BandedMatrix  # JᵀJ, blocks [S, b+1, n, n]
+
+
+def _windows(x, starts: np.ndarray, width: int):
+    idx = starts[:, None] + np.arange(width)[None, :]
+    return jax.tree.map(lambda a: a[idx], x)
+
+
+def _term_residuals(problem, term, x, params):
+    starts = np.asarray(term.starts, np.int32)
+    windows = _windows(x, starts, term.width)
+    return jax.vmap(lambda w, s: term.fn(w, s, params))(windows, jnp.asarray(starts))
+
+
+def cost(problem: BandedLeastSquares, x, params) -> jax.Array:
+    total = 0.0
+    for term in problem.terms:
+        total = total + 0.5 * jnp.sum(_term_residuals(problem, term, x, params) ** 2)
+    return total
+
+
+def term_costs(problem: BandedLeastSquares, x, params) -> dict[str, jax.Array]:
+    """½‖r‖² of each term, by name (for diagnostics and metrics)."""
+    return {t.name: 0.5 * jnp.sum(_term_residuals(problem, t, x, params) ** 2) for t in problem.terms}
+
+
+def window_jacobian(problem, term, window, start, params):
+    """Residual [m] and its Jacobian [m, width, n] w.r.t. the window's tangent at 0."""
+    n, w = problem.tangent_size, term.width
+    mask = np.ones((w, n), bool) if term.tangent_mask is None else np.asarray(term.tangent_mask, bool)
+    active = np.flatnonzero(mask.reshape(-1))
+    dtype = jax.tree.leaves(window)[0].dtype
+
+    def residual(reduced):
+        delta = jnp.zeros(w * n, dtype).at[active].set(reduced).reshape(w, n)
+        moved = jax.vmap(problem.retract)(window, delta)
+        return term.fn(moved, start, params)
+
+    zero = jnp.zeros(active.size, dtype)
+    r = residual(zero)
+    jac = jnp.zeros((r.shape[0], w * n), dtype).at[:, active].set(jax.jacfwd(residual)(zero))
+    return r, jac.reshape(r.shape[0], w, n)
+
+
+def linearize(problem: BandedLeastSquares, x, params) -> Linearization:
+    """Cost, gradient Jᵀr and Gauss–Newton Hessian JᵀJ (block-banded) at x."""
+    S, n, b = problem.n_steps, problem.tangent_size, problem.bandwidth
+    dtype = jax.tree.leaves(x)[0].dtype
+    grad = jnp.zeros((S, n), dtype)
+    hess = jnp.zeros((S, b + 1, n, n), dtype)
+    total = jnp.zeros((), dtype)
+    for term in problem.terms:
+        starts = np.asarray(term.starts, np.int32)
+        windows = _windows(x, starts, term.width)
+        r, jac = jax.vmap(lambda w, s: window_jacobian(problem, term, w, s, params))(
+            windows, jnp.asarray(starts))
+        total = total + 0.5 * jnp.sum(r**2)
+        g = jnp.einsum("kmin,km->kin", jac, r)  # [K, w, n]
+        for i in range(term.width):
+            grad = grad.at[starts + i].add(g[:, i])
+            for j in range(i + 1):
+                block = jnp.einsum("kmp,kmq->kpq", jac[:, :, i], jac[:, :, j])
+                hess = hess.at[starts + i, i - j].add(block)
+    return Linearization(cost=total, gradient=grad, hessian=banded.BandedMatrix(hess))
+
+
+def retract_all(problem: BandedLeastSquares, x, delta):
+    return jax.vmap(problem.retract)(x, delta)
+
+
+def gradient_derivative(problem: BandedLeastSquares, x, params_of: Callable[[Any], Params], theta,
+                        theta_dot) -> jax.Array:
+    """∂_θ(Jᵀr) θ̇ [S, n]: how the gradient at x moves when the parameters `params_of(θ)`
+    move along θ̇ — exact (forward mode over the reverse-mode gradient), the J̇ᵀr part
+    included. At a minimiser x*(θ), implicit differentiation of Jᵀr = 0 gives
+    dx*/dθ · θ̇ = −H⁻¹ of it (H the Hessian; `experimental/goal_tangents.py` uses JᵀJ)."""
+    dtype = jax.tree.leaves(x)[0].dtype
+    zero = jnp.zeros((problem.n_steps, problem.tangent_size), dtype)
+
+    def gradient(th):
+        return jax.grad(lambda d: cost(problem, retract_all(problem, x, d), params_of(th)))(zero)
+
+    return jax.jvp(gradient, (theta,), (theta_dot,))[1]
+
+
+def hessian_factor(problem: BandedLeastSquares, x, params, mu: float = 1e-8,
+                   lin: Linearization | None = None) -> banded.BandedCholesky:
+    """Cholesky factor of JᵀJ + μ I at x (reused by the feedback gains); `lin`: the
+    linearisation at x if already computed."""
+    if lin is None:
+        lin = linearize(problem, x, params)
+    return banded.cholesky(banded.add_diagonal(lin.hessian, mu))

@@ -1,0 +1,103 @@
+"""Checkpoints (joint/checkpoint.py): msgpack arrays + JSON metadata, never a pickle.
+
+A state saved here and loaded into a *fresh process* (its template rebuilt from the same
+config) gives bit-identical policy outputs; a pickle is refused with the conversion
+command; a state of another configuration is refused naming the leaf."""
+
+import json
+import pathlib
+import pickle
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cio_jax.joint import checkpoint, policy
+
+_BUILD = """
+import jax
+jax.config.update("jax_enable_x64", True)
+from cio_jax.joint import outer, policy, regression, segments
+from conftest import HOPPER
+from cio_jax.model.character import load_character
+
+def build(hidden):
+    ch = load_character(HOPPER)
+    cfg = outer.OuterConfig(horizon=4, n_memory=1, policy=policy.PolicyConfig(hidden=hidden, layers=2),
+                            regression=regression.RegressionConfig(batch_size=8, epochs=1))
+    setup = outer.make_setup(ch, cfg, segments.make_segments(ch, jax.random.PRNGKey(0), 1, 1, 4, distance=0.3))
+    return setup, outer.init_state(setup, jax.random.PRNGKey(5))
+"""
+
+
+def _build(hidden=8):
+    namespace = {}
+    exec(_BUILD, namespace)
+    return namespace["build"](hidden)
+
+
+def _outputs(setup, state):
+    ds, _ = setup.sizes
+    s = jnp.linspace(-1.0, 1.0, 3 * ds).reshape(3, ds)
+    return np.asarray(jax.vmap(lambda x: policy.apply(setup.config.policy, state.policy, x))(s))
+
+
+def test_fresh_process_gets_the_same_policy(tmp_path):
+    setup, state = _build()
+    # a state that is not the template's: trained weights would differ from init, so move them
+    state = state._replace(policy=jax.tree.map(lambda a: a + 0.01, state.policy), iteration=jnp.asarray(7, jnp.int32))
+    path = checkpoint.save(tmp_path / "checkpoint.msgpack", state, {"iteration": 7, "note": "α"})
+    assert path.read_bytes()[:1] != b"\x80"  # not a pickle
+    expected = _outputs(setup, state)
+    script = _BUILD + f"""
+import json, numpy as np, jax.numpy as jnp
+from cio_jax.joint import checkpoint, policy
+setup, template = build(8)
+state, meta = checkpoint.load({str(path)!r}, template)
+ds, _ = setup.sizes
+s = jnp.linspace(-1.0, 1.0, 3 * ds).reshape(3, ds)
+out = np.asarray(jax.vmap(lambda x: policy.apply(setup.config.policy, state.policy, x))(s))
+print(json.dumps({{"out": out.tolist(), "meta": meta, "iteration": int(state.iteration)}}))
+"""
+    tests_dir = str(pathlib.Path(__file__).parent)
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tests_dir, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    got = json.loads(run.stdout.strip().splitlines()[-1])
+    np.testing.assert_array_equal(np.asarray(got["out"]), expected)  # the same arrays: bit for bit
+    assert got["meta"] == {"iteration": 7, "note": "α"} and got["iteration"] == 7
+
+
+def test_pickles_are_refused_with_the_conversion_command(tmp_path):
+    old = tmp_path / "checkpoint.pkl"
+    old.write_bytes(pickle.dumps({"tree": {}, "meta": {}}))
+    with pytest.raises(checkpoint.CheckpointError, match="convert_checkpoint"):
+        checkpoint.load_metadata(old)
+    renamed = tmp_path / "renamed.msgpack"  # a pickle by content, whatever its name
+    renamed.write_bytes(old.read_bytes())
+    with pytest.raises(checkpoint.CheckpointError, match="is a pickle"):
+        checkpoint.load_metadata(renamed)
+    garbage = tmp_path / "garbage.msgpack"
+    garbage.write_bytes(b"\x01\x02not msgpack")
+    with pytest.raises(checkpoint.CheckpointError):
+        checkpoint.load_metadata(garbage)
+
+
+def test_another_configuration_is_refused_naming_the_leaf(tmp_path):
+    _, state = _build(hidden=8)
+    _, other = _build(hidden=9)
+    path = checkpoint.save(tmp_path / "c.msgpack", state, {})
+    with pytest.raises(checkpoint.CheckpointError, match="leaf .*policy"):
+        checkpoint.load(path, other)
+
+
+def test_write_is_atomic(tmp_path):
+    _, state = _build()
+    path = checkpoint.save(tmp_path / "c.msgpack", state, {"a": 1})
+    assert not list(tmp_path.glob("*.tmp"))
+    restored, meta = checkpoint.load(path, state)
+    assert meta == {"a": 1}
+    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -64,10 +64,10 @@ def _cache_entries(path):
 
 
 def _machine():
+    import jaxlib
     import mujoco
     import numpy
     import scipy
-    import jaxlib
 
     cpu = ""
     try:
@@ -112,13 +112,11 @@ def _median_time(fn, repeats):
 def run_case(ch, N, T, args, cache_dir):
     import jax.numpy as jnp
     import numpy as np
+    import reference_c_fd as ref
 
-    from cio_jax.cio import problem
-    from cio_jax.cio import tasks
+    from cio_jax.cio import problem, tasks
     from cio_jax.cio.costs import CostWeights, TaskData
     from cio_jax.model.trajectory import Trajectory
-
-    import reference_c_fd as ref
 
     weights = CostWeights()
     prob = problem.make_problem(ch, T)
@@ -341,10 +339,11 @@ def main(argv=None):
     for N, T in cases:
         row = run_case(ch, N, T, args, cache_dir)
         rows.append(row)
+        scaled = f" (scaled from {row['reference_tasks_timed']} tasks)" if row["reference_scaled_from_subset"] else ""
         print(f"N={N:3d} T={T:3d}: lower {row['jax_lower_s']:.1f} s + compile {row['jax_compile_s']:.1f} s "
               f"({row['jax_compile_cache']}), "
               f"JAX {row['jax_iteration_ms']:.2f} ms, reference {row['reference_iteration_ms']:.1f} ms"
-              f"{' (scaled from %d tasks)' % row['reference_tasks_timed'] if row['reference_scaled_from_subset'] else ''}"
+              f"{scaled}"
               f", ratio {row['ratio_reference_over_jax']:.1f}", flush=True)
         write(rows, False)  # keep partial results if the run is cut short
     lin, table, md = write(rows, True)

@@ -36,9 +36,9 @@ def main():
     import jax
     import numpy as np
 
+    from cio_jax.config.build import load_run
     from cio_jax.evaluation import evaluate
     from cio_jax.execution import execute
-    from cio_jax.config.build import load_run
 
     cfg, setup, ecfg0, state, _ = load_run(args.checkpoint)
     ch, ocfg = setup.ch, setup.config

@@ -25,9 +25,7 @@ def main():
     import jax
     import numpy as np
 
-    from cio_jax.joint import coupling
-    from cio_jax.joint import observation
-    from cio_jax.joint import outer
+    from cio_jax.joint import coupling, observation, outer
 
     ch = setup.ch
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), setup.config.alpha)

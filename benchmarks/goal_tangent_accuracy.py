@@ -30,11 +30,10 @@ def main():
     import jax.numpy as jnp
     import numpy as np
 
-    from cio_jax.joint import coupling
+    from cio_jax import solver
     from cio_jax.evaluation import evaluate
     from cio_jax.experimental import goal_tangents
-    from cio_jax.joint import outer
-    from cio_jax import solver
+    from cio_jax.joint import coupling, outer
 
     ch, prob = setup.ch, setup.problem
     axes = outer.PARAM_AXES

@@ -66,8 +66,8 @@ def coupled_inputs(overrides):
     import jax
     import jax.numpy as jnp
 
-    from cio_jax.joint import outer
     from cio_jax.config.build import build_setup
+    from cio_jax.joint import outer
 
     setup, _ = build_setup(cfg)
     state = outer.init_state(setup, jax.random.PRNGKey(0))

@@ -64,8 +64,8 @@ import numpy as np
 import scipy.linalg as sla
 
 from cio_jax.cio import costs as _costs
-from cio_jax.model.character import Character
 from cio_jax.cio.costs import CostWeights, TaskData
+from cio_jax.model.character import Character
 from cio_jax.model.trajectory import Trajectory
 
 FD_EPS = 1e-6  # forward-difference step (tangent units), also passed to mjd_inverseFD
@@ -708,14 +708,13 @@ def self_check(character: str = "biped", horizon: int = 20, n_tasks: int = 1, se
     import jax.numpy as jnp
 
     jax.config.update("jax_enable_x64", True)
+    from cio_jax import solver
+    from cio_jax.cio import problem, tasks
+    from cio_jax.cio.costs import CostParams
     from cio_jax.linalg import banded
     from cio_jax.model import fluid
-    from cio_jax.cio import problem
-    from cio_jax import solver
-    from cio_jax.cio import tasks
     from cio_jax.model.character import load_character
     from cio_jax.model.characters import spec_by_name
-    from cio_jax.cio.costs import CostParams
 
     assert fluid.PARASITIC_DRAG == PARASITIC_DRAG
     ch = load_character(spec_by_name(character))

@@ -8,11 +8,11 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from helpers import random_pose
 
 from cio_jax.model import physics
 from cio_jax.model.character import ContactPoint, SpecError, load_character
 from cio_jax.model.characters import BIPED, SWIMMER
-from helpers import random_pose
 
 # load_character raises before any MJX work for these specs, so they cost nothing.
 CASES = {

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cio_jax.joint import checkpoint, policy
+from cio_jax.joint import checkpoint, outer, policy
 
 _BUILD = """
 import jax
@@ -54,7 +54,7 @@ def test_fresh_process_gets_the_same_policy(tmp_path):
     expected = _outputs(setup, state)
     script = _BUILD + f"""
 import json, numpy as np, jax.numpy as jnp
-from cio_jax.joint import checkpoint, policy
+from cio_jax.joint import checkpoint, outer, policy
 setup, template = build(8)
 state, meta = checkpoint.load({str(path)!r}, template)
 ds, _ = setup.sizes
@@ -101,3 +101,41 @@ def test_write_is_atomic(tmp_path):
     assert meta == {"a": 1}
     for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_old_pickles_convert_with_the_restricted_unpickler(tmp_path, monkeypatch):
+    """A pickle laid out as cio_jax 0.1 wrote it (TrainState from `cio_jax.outer` with a
+    trailing `replay` field, the config with the removed options off) converts into a
+    msgpack checkpoint with the same arrays; a run that used a removed option is refused."""
+    import collections
+    import types
+
+    from omegaconf import OmegaConf
+
+    from cio_jax.config.build import build_setup, compose
+    from cio_jax.joint import convert_checkpoint
+
+    cfg = compose("train", ["experiment=swimmer", "n_trials=1", "n_branches=0", "horizon=4", "policy.hidden=8",
+                            "policy.layers=2"])
+    setup, _ = build_setup(cfg)
+    state = outer.init_state(setup, jax.random.PRNGKey(3))
+    old_module = types.ModuleType("cio_jax.outer")
+    OldTrainState = collections.namedtuple("TrainState", [*state._fields, "replay"])
+    OldTrainState.__module__ = "cio_jax.outer"
+    old_module.TrainState = OldTrainState
+    monkeypatch.setitem(sys.modules, "cio_jax.outer", old_module)
+    config = OmegaConf.to_container(cfg, resolve=True)
+    config["outer"].update(mirror=[], alpha_ramp=0, replay=0, causal_gains=False, goal_tangents=0.0)
+    tree = jax.tree.map(np.asarray, OldTrainState(*state, None))
+    old = tmp_path / "checkpoint.pkl"
+    old.write_bytes(pickle.dumps({"tree": tree, "meta": {"config": config, "iteration": 0}}))
+    new = convert_checkpoint.convert(old)
+    restored, meta = checkpoint.load(new, state)
+    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert "mirror" not in meta["config"]["outer"]
+
+    config["outer"]["mirror"] = ["y"]
+    old.write_bytes(pickle.dumps({"tree": tree, "meta": {"config": config, "iteration": 0}}))
+    with pytest.raises(SystemExit, match="outer.mirror"):
+        convert_checkpoint.convert(old)

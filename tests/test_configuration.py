@@ -14,10 +14,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from helpers import random_pose
 
 from cio_jax.model import configuration
 from cio_jax.model.character import CharacterSpec, load_character
-from helpers import random_pose
 
 JOINTS = CharacterSpec(
     xml=str(pathlib.Path(__file__).parent / "models" / "joints.xml"), root_joints=("root",)

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cio_jax.joint import outer
 from cio_jax.cio import problem
+from cio_jax.joint import outer
 
 
 @pytest.mark.parametrize("start,ramp", [(0.01, 150), (0.5, 10), (1.0, 100), (0.01, 0)])

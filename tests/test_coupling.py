@@ -16,9 +16,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from cio_jax.joint import coupling
 from cio_jax.cio import problem
 from cio_jax.cio.costs import CostParams, CostWeights, TaskData
+from cio_jax.joint import coupling
 from cio_jax.model.trajectory import Trajectory
 
 

@@ -17,10 +17,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from cio_jax.execution import execute
-from cio_jax.joint import observation
-from cio_jax.joint import policy
 from cio_jax.cio.costs import CostWeights
+from cio_jax.execution import execute
+from cio_jax.joint import observation, policy
 
 NR = 2
 

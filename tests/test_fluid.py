@@ -9,10 +9,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-
-from cio_jax.model import fluid
-from cio_jax.model import physics
 from helpers import plate_force_reference, plate_geometry_reference, point_jacobian, random_pose
+
+from cio_jax.model import fluid, physics
 
 plate_force = jax.jit(fluid.plate_force)
 

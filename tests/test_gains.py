@@ -23,15 +23,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cio_jax.linalg import banded
-from cio_jax.joint import coupling
-from cio_jax.joint import gains
-from cio_jax.joint import observation
-from cio_jax.joint import policy
-from cio_jax.cio import problem
 from cio_jax import solver
-from cio_jax.model import trajectory
+from cio_jax.cio import problem
 from cio_jax.cio.costs import CostParams, CostWeights
+from cio_jax.joint import coupling, gains, observation, policy
+from cio_jax.linalg import banded
+from cio_jax.model import trajectory
 
 T, NR, LAM, H = 6, 1, 1e2, 1e-4
 T_CHECK = 3  # the time step whose gains are checked against re-solves

@@ -16,12 +16,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cio_jax.linalg import banded
-from cio_jax.experimental import goal_tangents
-from cio_jax.cio import problem
 from cio_jax import solver
-from cio_jax.cio import tasks
+from cio_jax.cio import problem, tasks
 from cio_jax.cio.costs import CostParams, CostWeights
+from cio_jax.experimental import goal_tangents
+from cio_jax.linalg import banded
 
 T = 4
 
@@ -131,11 +130,7 @@ def test_outer_goal_tangent_samples_are_each_task_moved_alone(hopper):
     # (~1e-15), amplified by the solve with JᵀJ + 1e-8 I (condition ~1e8 on these rest
     # trajectories; measured 7e-11 on s and 3.5e-9 on a): asserted to 1e-7 relative; and
     # they differ from the unmoved samples.
-    from cio_jax.joint import coupling
-    from cio_jax.joint import outer
-    from cio_jax.joint import policy
-    from cio_jax.joint import regression
-    from cio_jax.joint import segments
+    from cio_jax.joint import coupling, outer, policy, regression, segments
 
     draws = 1
     cfg = outer.OuterConfig(horizon=5, n_memory=1, to_iterations=1, warmup=2,

@@ -7,6 +7,7 @@ checks run from a temporary folder so the source tree is not on the path."""
 
 import json
 import pathlib
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -23,9 +24,12 @@ def installed(tmp_path_factory):
     site = next(venv.glob("lib/python*/site-packages"))
     (site / "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     python = venv / "bin" / "python"
-    build = tmp_path_factory.mktemp("build")
+    # build from a copy: setuptools writes build/ and *.egg-info next to the sources
+    source = tmp_path_factory.mktemp("source") / "cio_jax"
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(".venv", ".git", "runs", "build", "*.egg-info",
+                                                                "__pycache__", "outputs", "multirun"))
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
-                    "--target", str(site), str(ROOT)], check=True, cwd=build,
+                    "--target", str(site), str(source)], check=True, cwd=source,
                    env={"PIP_NO_WARN_SCRIPT_LOCATION": "1", "PATH": "/usr/bin:/bin"})
     return python, site, tmp_path_factory.mktemp("elsewhere")
 

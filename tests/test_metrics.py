@@ -8,11 +8,11 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from helpers import point_jacobian
 
 from cio_jax.cio import metrics
-from cio_jax.model import trajectory
 from cio_jax.cio.costs import TaskData
-from helpers import point_jacobian
+from cio_jax.model import trajectory
 
 T = 4
 S = T + 1
@@ -128,7 +128,8 @@ def test_friction_violation_fraction_by_hand(stand):
 
 def test_swimmer_metrics_are_finite(swimmer):
     # Regression: the swimmer's root sits at z = 0 (standing_height = 0); the m g h torque
-    # unit must not divide by it (Character.length_scale). At rest in the reference pose nothing acts on the swimmer (zero gravity), so every
+    # unit must not divide by it (Character.length_scale). At rest in the reference pose nothing acts on the
+    # swimmer (zero gravity), so every
     # scalar metric is a finite number (root ratios exactly 0).
     ch = swimmer
     x = trajectory.standing(ch, jnp.asarray(ch.reference_qpos), T)

@@ -12,8 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cio_jax.model import configuration
 from cio_jax.joint import observation
+from cio_jax.model import configuration
 from cio_jax.model.trajectory import Trajectory
 
 

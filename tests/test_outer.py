@@ -11,12 +11,7 @@ import jax
 import numpy as np
 import pytest
 
-from cio_jax.joint import checkpoint
-from cio_jax.joint import outer
-from cio_jax.joint import policy
-from cio_jax.joint import regression
-from cio_jax.joint import segments
-from cio_jax.joint import training
+from cio_jax.joint import checkpoint, outer, policy, regression, segments, training
 
 T = 5
 SEED = 3

@@ -20,10 +20,9 @@ import jax
 import mujoco
 import numpy as np
 import pytest
-
-from cio_jax.model import fluid
-from cio_jax.model import physics
 from helpers import plate_force_reference, plate_geometry_reference, point_jacobian, random_pose
+
+from cio_jax.model import fluid, physics
 
 N_RANDOM = 10
 RTOL = 1e-9

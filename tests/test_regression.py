@@ -4,8 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax.joint import policy
-from cio_jax.joint import regression
+from cio_jax.joint import policy, regression
 
 
 def test_pass_lowers_loss():

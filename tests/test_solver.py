@@ -21,13 +21,11 @@ import mujoco
 import numpy as np
 import pytest
 
+from cio_jax import solver
+from cio_jax.cio import costs, problem, tasks
+from cio_jax.cio.costs import CostParams, CostWeights
 from cio_jax.linalg import banded
 from cio_jax.model import configuration
-from cio_jax.cio import costs
-from cio_jax.cio import problem
-from cio_jax import solver
-from cio_jax.cio import tasks
-from cio_jax.cio.costs import CostParams, CostWeights
 from cio_jax.model.trajectory import Trajectory
 
 T = 4
@@ -392,7 +390,8 @@ def test_make_problem_structure(hopper):
 
 def test_swimmer_step_residual_is_finite(swimmer):
     # Regression: standing_height = 0 for the swimmer (root at z = 0); the height
-    # residual and the m g h unit must not divide by it. The per-step regulariser of the swimmer at rest in its reference pose: every entry
+    # residual and the m g h unit must not divide by it. The per-step regulariser of the swimmer at rest in its
+    # reference pose: every entry
     # must be a finite number (no tolerance: NaN or not).
     ch = swimmer
     prob = problem.make_problem(ch, T)

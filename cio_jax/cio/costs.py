@@ -36,11 +36,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax.model import configuration
-from cio_jax.model import physics
+from cio_jax.model import configuration, physics
 from cio_jax.model.character import Character
 from cio_jax.model.trajectory import Trajectory
-
 
 SCUFF_HEIGHT = 0.04  # m: below this a contact point should not glide horizontally
 CLEARANCE_HEIGHT = 0.08  # m: (ours) a moving contact point should clear this height
@@ -74,7 +72,7 @@ class CostWeights:
     initial: float = 1e4
     memory: float = 1e-2
 
-    def validate(self) -> "CostWeights":
+    def validate(self) -> CostWeights:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and v >= 0):

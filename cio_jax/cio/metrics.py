@@ -29,11 +29,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax.model import configuration
 from cio_jax.cio import costs
-from cio_jax.model import physics
-from cio_jax.model.character import Character
 from cio_jax.cio.costs import TaskData
+from cio_jax.model import configuration, physics
+from cio_jax.model.character import Character
 from cio_jax.model.trajectory import Trajectory
 
 CONTACT_DISTANCE = 0.02  # m: a point higher than this is "not in contact"

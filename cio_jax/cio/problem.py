@@ -16,13 +16,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax.cio import costs
 from cio_jax import solver
+from cio_jax.cio import costs
+from cio_jax.cio.costs import CostParams, CostWeights, TaskData
+from cio_jax.config.checks import at_least
 from cio_jax.model import trajectory
 from cio_jax.model.character import Character
-from cio_jax.cio.costs import CostParams, CostWeights, TaskData
 from cio_jax.model.trajectory import Trajectory
-from cio_jax.config.checks import at_least
 
 
 def make_problem(ch: Character, horizon: int, n_memory: int = 0) -> solver.BandedLeastSquares:

@@ -11,9 +11,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax.model.character import Character
 from cio_jax.cio.costs import TaskData
 from cio_jax.config.checks import at_least
+from cio_jax.model.character import Character
 
 
 def sample_tasks(ch: Character, key, n_tasks: int, distance: float = 1.0,

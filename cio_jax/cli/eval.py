@@ -23,8 +23,10 @@ from omegaconf import DictConfig
 
 from cio_jax.cli.common import hydra_entry, require, write_json
 from cio_jax.config.build import load_run
+from cio_jax.config.checks import at_least, in_choices
 from cio_jax.config.runtime import configure_jax
 from cio_jax.joint import checkpoint as checkpoint_lib
+
 
 def _curve_checkpoints(ckpt: pathlib.Path, count: int) -> list[pathlib.Path]:
     files = sorted((ckpt.parent / "checkpoints").glob(f"iter_*{checkpoint_lib.SUFFIX}"))
@@ -97,7 +99,8 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     require(cfg.checkpoint is not None, "checkpoint=<run dir>/checkpoint.msgpack is required")
     ckpt = pathlib.Path(str(cfg.checkpoint)).expanduser()
     require(ckpt.is_file(), f"checkpoint: no file {str(ckpt)!r}")
-    require(isinstance(cfg.n_rollouts, int) and cfg.n_rollouts >= 1, f"n_rollouts must be an integer >= 1, got {cfg.n_rollouts!r}")
+    at_least("n_rollouts", cfg.n_rollouts, 1)
+    in_choices("render.format", cfg.render.format, ("gif", "mp4"))
     train_cfg, setup, ecfg, state, meta = load_run(ckpt, cfg.execution)
     ch, ocfg = setup.ch, setup.config
     template = state
@@ -154,7 +157,9 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
                       "checkpoint": str(path)})
         print(f"[cio-eval] test error at outer iteration {m['iteration']}: {np.nanmean(e):.4f} rad", flush=True)
 
-    training_tasks = _training_tasks(setup, ecfg, state, cfg.success_radius, cfg.fall_ratio) if cfg.training_tasks else None
+    training_tasks = None
+    if cfg.training_tasks:
+        training_tasks = _training_tasks(setup, ecfg, state, cfg.success_radius, cfg.fall_ratio)
 
     walker = ch.spec.goal_space == "horizontal"
     train_rows = []

@@ -14,26 +14,27 @@ import time
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from cio_jax.cli.common import hydra_entry, require, write_json
+from cio_jax.cli.common import hydra_entry, write_json
 from cio_jax.config.build import build_weights
+from cio_jax.config.checks import at_least, in_choices
 from cio_jax.config.runtime import configure_jax
+
 
 def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     configure_jax(cfg.x64, cfg.get("compilation_cache"))
     import jax
     import jax.numpy as jnp
 
-    from cio_jax.cio import metrics
-    from cio_jax.cio import problem
-    from cio_jax.model import render
+    from cio_jax.cio import metrics, problem
     from cio_jax.cio import tasks as tasks_mod
+    from cio_jax.model import render
     from cio_jax.model.character import load_character
     from cio_jax.model.characters import spec_by_name
 
-    require(isinstance(cfg.n_tasks, int) and cfg.n_tasks >= 1, f"n_tasks must be an integer >= 1, got {cfg.n_tasks!r}")
-    require(isinstance(cfg.horizon, int) and cfg.horizon >= 2, f"horizon must be an integer >= 2, got {cfg.horizon!r}")
-    require(isinstance(cfg.iterations, int) and cfg.iterations >= 1, f"iterations must be an integer >= 1, got {cfg.iterations!r}")
-    require(cfg.render.format in ("gif", "mp4"), f"render.format must be 'gif' or 'mp4', got {cfg.render.format!r}")
+    at_least("n_tasks", cfg.n_tasks, 1)
+    at_least("horizon", cfg.horizon, 2)
+    at_least("iterations", cfg.iterations, 1)
+    in_choices("render.format", cfg.render.format, ("gif", "mp4"))
     try:
         ch = load_character(spec_by_name(cfg.character))
     except ValueError as e:

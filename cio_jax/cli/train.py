@@ -22,6 +22,7 @@ from cio_jax.cli.common import hydra_entry, require, write_json
 from cio_jax.config.build import build_setup
 from cio_jax.config.runtime import configure_jax
 
+
 def _plot(rows, path: pathlib.Path) -> None:
     import matplotlib
 

@@ -18,9 +18,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-
-class ConfigError(ValueError):
-    pass
+from cio_jax.config.checks import ConfigError
 
 
 def compose(name: str, overrides=()) -> DictConfig:
@@ -39,10 +37,12 @@ def compose(name: str, overrides=()) -> DictConfig:
 
 
 def _plain(section) -> dict[str, Any]:
-    return dict(OmegaConf.to_container(section, resolve=True)) if isinstance(section, DictConfig) else dict(section or {})
+    if isinstance(section, DictConfig):
+        return dict(OmegaConf.to_container(section, resolve=True))
+    return dict(section or {})
 
 
-def build_weights(overrides) -> "CostWeights":  # noqa: F821
+def build_weights(overrides) -> CostWeights:  # noqa: F821
     from cio_jax.cio.costs import CostWeights
 
     overrides = _plain(overrides)

@@ -1,11 +1,16 @@
 """Validation helpers: every setting is checked once, at the boundary (`validate()` of a
 config dataclass, called by `make_setup` and the CLI), with a message that names the
-field and the allowed values. Each raises ValueError."""
+field and the allowed values. Each raises `ConfigError` (a ValueError)."""
 
 from __future__ import annotations
 
 import operator
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A setting with a value outside its allowed ones (the message names both)."""
 
 
 def at_least(name: str, value: Any, minimum: int, alternative: str = "", unit: str = "") -> int:
@@ -18,26 +23,26 @@ def at_least(name: str, value: Any, minimum: int, alternative: str = "", unit: s
     except TypeError:
         number = None
     if number is None or number < minimum:
-        raise ValueError(f"{name}: must be {alternative}an integer >= {minimum}{unit}, got {value!r}")
+        raise ConfigError(f"{name}: must be {alternative}an integer >= {minimum}{unit}, got {value!r}")
     return number
 
 
 def non_negative(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
-        raise ValueError(f"{name}: must be >= 0, got {value!r}")
+        raise ConfigError(f"{name}: must be >= 0, got {value!r}")
     return value
 
 
 def positive(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-        raise ValueError(f"{name}: must be > 0, got {value!r}")
+        raise ConfigError(f"{name}: must be > 0, got {value!r}")
     return value
 
 
 def in_interval(name: str, value: Any, low: float, high: float) -> float:
     """low < value <= high."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not low < value <= high:
-        raise ValueError(f"{name}: must be in ({low:g}, {high:g}], got {value!r}")
+        raise ConfigError(f"{name}: must be in ({low:g}, {high:g}], got {value!r}")
     return value
 
 
@@ -45,5 +50,5 @@ def in_choices(name: str, value: Any, choices: Iterable[Any]) -> Any:
     choices = tuple(choices)
     if value not in choices:
         allowed = " or ".join(repr(c) for c in choices)
-        raise ValueError(f"{name}: must be {allowed}, got {value!r}")
+        raise ConfigError(f"{name}: must be {allowed}, got {value!r}")
     return value

@@ -24,14 +24,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax.model import configuration
-from cio_jax.execution import execute
-from cio_jax.model import physics
 from cio_jax.cio import problem as problem_lib
-from cio_jax.model.character import Character
 from cio_jax.cio.costs import CostWeights, TaskData
-from cio_jax.model.trajectory import Trajectory
 from cio_jax.config.checks import at_least
+from cio_jax.execution import execute
+from cio_jax.model import configuration, physics
+from cio_jax.model.character import Character
+from cio_jax.model.trajectory import Trajectory
 
 
 class TestCases(NamedTuple):
@@ -241,8 +240,7 @@ def training_task_check(setup, econfig, state) -> TrainingTaskCheck:
     """Separates the two ways a policy can miss its goal: a poor fit (policy drift) and an
     execution that cannot reproduce the optimiser's soft-physics trajectories (replay
     drift; zero would mean the T = 1 execution reproduces X̄ exactly)."""
-    from cio_jax.joint import coupling
-    from cio_jax.joint import outer
+    from cio_jax.joint import coupling, outer
 
     ch, cfg = setup.ch, setup.config
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), cfg.alpha)

@@ -8,7 +8,8 @@ s^t for a_des = [v_des, ṙ_des, f_des] and solves for z = (v^t, f^t, r^{t+1}):
 
 where the physics residual is the trajectory optimiser's (`costs.dynamics_residual` on the
 window (q^{t−1}, q^t, q^{t+1} = q^t ⊕ v^t Δt)) with its effort and gait terms off
-(`physics_weights`): root force, passive dofs, friction cone, complementarity, no slip. A few damped Gauss–Newton iterations on the dense
+(`physics_weights`): root force, passive dofs, friction cone, complementarity, no slip.
+A few damped Gauss–Newton iterations on the dense
 [n × n] system (n = nv + 3C + nr), starting from z = a_des. Like an implicit integrator,
 the step is stable at Δt = 50 ms; the root force left is reported.
 
@@ -23,16 +24,15 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from cio_jax.linalg import banded
-from cio_jax.model import configuration
 from cio_jax.cio import costs
-from cio_jax.joint import observation
-from cio_jax.model import physics
-from cio_jax.joint import policy as policy_lib
-from cio_jax.model.character import Character
 from cio_jax.cio.costs import CostParams, CostWeights, TaskData
-from cio_jax.model.trajectory import Trajectory
 from cio_jax.config.checks import at_least, non_negative, positive
+from cio_jax.joint import observation
+from cio_jax.joint import policy as policy_lib
+from cio_jax.linalg import banded
+from cio_jax.model import configuration, physics
+from cio_jax.model.character import Character
+from cio_jax.model.trajectory import Trajectory
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,7 +41,7 @@ class ExecConfig:
     track_weight: float = 10.0  # w: weight of following the policy (action units)
     damping: float = 1e-6  # Levenberg damping (relative to diag(JᵀJ))
 
-    def validate(self) -> "ExecConfig":
+    def validate(self) -> ExecConfig:
         at_least("execution.iterations", self.iterations, 1)
         positive("execution.track_weight", self.track_weight)
         non_negative("execution.damping", self.damping)
@@ -159,7 +159,7 @@ def visited_states(ch: Character, pconfig, econfig, weights, pol, start: ExecSta
 
 
 def replay(ch: Character, econfig: ExecConfig, weights: CostWeights, start: ExecState, actions, goal,
-           heading, feedback=None) -> "Rollout":
+           heading, feedback=None) -> Rollout:
     """Execute a fixed sequence of desired actions [K, da] from `start` (no policy): with
     the actions of an optimised trajectory this measures how faithfully the T = 1
     execution reproduces it (soft physics in the optimiser vs. physics-first execution).

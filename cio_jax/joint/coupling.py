@@ -26,13 +26,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax.model import configuration
+from cio_jax import solver
 from cio_jax.cio import costs
+from cio_jax.cio.costs import CostParams
 from cio_jax.joint import observation
 from cio_jax.joint import policy as policy_lib
-from cio_jax import solver
+from cio_jax.model import configuration
 from cio_jax.model.character import Character
-from cio_jax.cio.costs import CostParams
 from cio_jax.model.trajectory import Trajectory
 
 

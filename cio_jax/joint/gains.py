@@ -20,10 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax.linalg import banded
-from cio_jax.joint import coupling
-from cio_jax.joint import observation
 from cio_jax import solver
+from cio_jax.joint import coupling, observation
+from cio_jax.linalg import banded
 from cio_jax.model.character import Character
 
 

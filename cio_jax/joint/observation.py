@@ -32,7 +32,6 @@ import jax.numpy as jnp
 from cio_jax.model import configuration
 from cio_jax.model.character import Character
 
-
 GOAL_OFFSET = slice(0, 3)  # the entries Gᵀ(p − g) of s: where the root is relative to the goal
 
 

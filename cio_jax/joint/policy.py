@@ -24,6 +24,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+
 from cio_jax.config.checks import at_least, non_negative, positive
 
 
@@ -35,7 +36,7 @@ class PolicyConfig:
     spectral_radius: float = 1.05
     std_floor: float = 0.05  # smallest σ of the normaliser (units of s and a)
 
-    def validate(self) -> "PolicyConfig":
+    def validate(self) -> PolicyConfig:
         at_least("policy.hidden", self.hidden, 1)
         at_least("policy.layers", self.layers, 1)
         non_negative("policy.hidden_noise", self.hidden_noise)
@@ -89,7 +90,7 @@ def init(config: PolicyConfig, key, ds: int, da: int, norm: Normalizer | None = 
     config.validate()
     params = _module(config, da).init(key, jnp.zeros((ds,), dtype))["params"]
     params = jax.tree.map(np.asarray, params)
-    for name, layer in params.items():
+    for layer in params.values():
         layer["kernel"] = _rescale(layer["kernel"], config.spectral_radius)
         layer["bias"] = np.zeros_like(layer["bias"])
     params = jax.tree.map(lambda a: jnp.asarray(a, dtype), params)

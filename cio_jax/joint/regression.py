@@ -24,8 +24,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from cio_jax.joint import policy as policy_lib
 from cio_jax.config.checks import at_least, positive
+from cio_jax.joint import policy as policy_lib
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,7 +34,7 @@ class RegressionConfig:
     batch_size: int = 64
     epochs: int = 20  # sweeps over all samples per outer step (noise ε frozen across them)
 
-    def validate(self) -> "RegressionConfig":
+    def validate(self) -> RegressionConfig:
         positive("regression.learning_rate", self.learning_rate)
         at_least("regression.batch_size", self.batch_size, 1)
         at_least("regression.epochs", self.epochs, 1)

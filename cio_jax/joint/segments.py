@@ -21,14 +21,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax.model import configuration
-from cio_jax.cio import costs
-from cio_jax.model import physics
-from cio_jax.cio import tasks
-from cio_jax.model.character import Character
-from cio_jax.joint.coupling import PolicyTask
-from cio_jax.model.trajectory import Trajectory
+from cio_jax.cio import costs, tasks
 from cio_jax.config.checks import at_least
+from cio_jax.joint.coupling import PolicyTask
+from cio_jax.model import configuration, physics
+from cio_jax.model.character import Character
+from cio_jax.model.trajectory import Trajectory
 
 
 class Segments(NamedTuple):

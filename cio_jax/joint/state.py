@@ -52,7 +52,7 @@ class OuterConfig:
     policy: policy_lib.PolicyConfig = policy_lib.PolicyConfig()
     regression: regression.RegressionConfig = regression.RegressionConfig()
 
-    def validate(self) -> "OuterConfig":
+    def validate(self) -> OuterConfig:
         for name in ("horizon", "to_iterations", "gains_every"):
             at_least(name, getattr(self, name), 1)
         for name in ("n_memory", "warmup", "continuation_ramp"):

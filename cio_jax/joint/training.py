@@ -8,7 +8,7 @@ continues exactly as the uninterrupted run would have.
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import numpy as np

@@ -69,7 +69,7 @@ def quat_to_mat(q):
     ])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _tables(ch: Character):
     """Static index tables (cached per character; used at trace time only)."""
     m = ch.mj_model

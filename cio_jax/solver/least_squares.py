@@ -20,7 +20,8 @@ Shapes: S steps, n tangent size, b bandwidth; Hessian blocks [S, b + 1, n, n].
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -59,7 +60,7 @@ class BandedLeastSquares:
     def bandwidth(self) -> int:
         return max(t.width for t in self.terms) - 1
 
-    def with_terms(self, *extra: WindowTerm) -> "BandedLeastSquares":
+    def with_terms(self, *extra: WindowTerm) -> BandedLeastSquares:
         """The same problem with extra residual terms (e.g. policy coupling, proximal)."""
         return dataclasses.replace(self, terms=self.terms + tuple(extra))
 

@@ -26,6 +26,7 @@ from cio_jax.solver.least_squares import (
     retract_all,
 )
 
+
 class SolverState(NamedTuple):
     x: Step  # trajectory pytree, leading axis S
     cost: jax.Array

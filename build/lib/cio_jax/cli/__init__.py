@@ -1,1 +1,0 @@
-"""Hydra entry points (the only place that reads configs)."""

@@ -1,2 +1,0 @@
-# @package _global_
-ablation_name: full

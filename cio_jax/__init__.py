@@ -31,6 +31,17 @@ if _FLAG.split("=")[0] not in _os.environ.get("XLA_FLAGS", ""):
 
 __version__ = "0.2.0"
 
+# MJX prints optional-backend notices ("Failed to import warp") when imported: keep them off
+# the terminal, in the `mujoco` logger (the CLI writes it to <run dir>/libraries.log).
+import contextlib as _contextlib  # noqa: E402
+import io as _io  # noqa: E402
+import logging as _logging  # noqa: E402
+
+with _contextlib.redirect_stdout(_io.StringIO()) as _notices:
+    from mujoco import mjx as _mjx  # noqa: E402, F401
+if _notices.getvalue().strip():
+    _logging.getLogger("mujoco").info(_notices.getvalue().strip())
+
 from cio_jax.cio.costs import CostWeights, TaskData  # noqa: E402
 from cio_jax.cio.metrics import batch_metrics, passes, summarize  # noqa: E402
 from cio_jax.cio.problem import initial_trajectories, make_problem, optimize_tasks  # noqa: E402

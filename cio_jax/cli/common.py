@@ -31,6 +31,13 @@ def _quiet_libraries(out_dir: pathlib.Path) -> None:
         lib.handlers[:] = [handler]
         lib.propagate = False
         lib.setLevel(logging.INFO)
+    # libraries that log through the root logger (MJX's "Using JAX default device", once per
+    # model put on the device): INFO to the file only, warnings still on the terminal
+    root = logging.getLogger()
+    for h in root.handlers:
+        if isinstance(h, logging.StreamHandler) and not isinstance(h, logging.FileHandler):
+            h.setLevel(logging.WARNING)
+    root.addHandler(handler)
     logging.captureWarnings(True)
     warnings_logger = logging.getLogger("py.warnings")
     warnings_logger.handlers[:] = [handler]

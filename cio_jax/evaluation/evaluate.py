@@ -140,7 +140,8 @@ def reference_trajectories(ch: Character, cases: TestCases, horizon: int, n_memo
 
 
 # the modules whose code decides a CIO result: a cached reference is stale when one changes
-_CIO_MODULES = ("banded", "configuration", "costs", "fluid", "physics", "problem", "solver", "trajectory")
+_CIO_MODULES = ("linalg/banded", "model/configuration", "cio/costs", "model/fluid", "model/physics", "cio/problem",
+                "solver/least_squares", "solver/levenberg_marquardt", "model/trajectory")
 
 
 def reference_cache_key(ch: Character, cases: TestCases, horizon: int, iterations: int, weights: CostWeights,
@@ -153,7 +154,7 @@ def reference_cache_key(ch: Character, cases: TestCases, horizon: int, iteration
     import pathlib
 
     h = hashlib.sha256()
-    pkg = pathlib.Path(__file__).parent
+    pkg = pathlib.Path(__file__).parents[1]  # cio_jax/
     for name in _CIO_MODULES:
         h.update((pkg / f"{name}.py").read_bytes())
     h.update(pathlib.Path(ch.spec.xml).read_bytes())

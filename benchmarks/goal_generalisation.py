@@ -57,7 +57,7 @@ def main():
     horizontal = ch.spec.goal_space == "horizontal"
     T = ocfg.horizon
     q0 = np.asarray(ch.reference_qpos)
-    start = evaluate._root_positions(ch, q0[None, None])[0, 0]
+    start = evaluate.root_positions(ch, q0[None, None])[0, 0]
     # the trials: the root segments (they start from the reference pose); goal = start + offset,
     trial = segments.root_trials(setup.segments)
     trial_dirs = np.asarray(setup.segments.offset)[trial]
@@ -75,7 +75,7 @@ def main():
         heading = np.arctan2(offsets[:, 1], offsets[:, 0]) if horizontal else np.zeros(n)
         ro = rollout(state.policy, setup.weights, jnp.asarray(q), jnp.asarray(np.repeat(goal[:, None], T, 1)),
                      jnp.asarray(np.repeat(heading[:, None], T, 1)))
-        root = evaluate._root_positions(ch, np.asarray(ro.q))[:, -1]
+        root = evaluate.root_positions(ch, np.asarray(ro.q))[:, -1]
         return np.linalg.norm(root[:, :axes] - goal[:, :axes], axis=1)
 
     rows = []

@@ -58,7 +58,7 @@ def main():
         return np.asarray(jax.vmap(lambda xi, pi: coupling.state_action(ch, xi, pi)[1], in_axes=(0, axes))(x, p))
 
     def final_distance(x, goal):
-        return np.linalg.norm(evaluate._root_positions(ch, np.asarray(x.q))[:, -1] - goal, axis=1)
+        return np.linalg.norm(evaluate.root_positions(ch, np.asarray(x.q))[:, -1] - goal, axis=1)
 
     a0 = acts(state.x, params)
     a0_resolved = acts(resolve(params), params)

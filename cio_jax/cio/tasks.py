@@ -29,7 +29,7 @@ def sample_tasks(ch: Character, key, n_tasks: int, distance: float = 1.0,
         raise ValueError(f"q_init: expected shape ({ch.nq},), got {q0.shape}")
     k_dir, k_head = jax.random.split(key)
     # root position from the reference pose (free root: qpos[0:3])
-    start = _root_position(ch, np.asarray(q0))
+    start = root_position(ch, np.asarray(q0))
     if ch.spec.goal_space == "horizontal":
         theta = jax.random.uniform(k_dir, (n_tasks,), minval=-jnp.pi, maxval=jnp.pi)
         offset = jnp.deg2rad(max_heading_offset_deg) * jax.random.uniform(k_head, (n_tasks,), minval=-1.0, maxval=1.0)
@@ -48,7 +48,7 @@ def sample_tasks(ch: Character, key, n_tasks: int, distance: float = 1.0,
     )
 
 
-def _root_position(ch: Character, q) -> np.ndarray:
+def root_position(ch: Character, q) -> np.ndarray:
     import mujoco
 
     d = mujoco.MjData(ch.mj_model)

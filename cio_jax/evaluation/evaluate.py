@@ -86,7 +86,7 @@ def _root_position_fn(ch: Character):
     return jax.jit(jax.vmap(jax.vmap(lambda qq: physics.forward_kinematics(ch, qq).xpos[ch.root_body])))
 
 
-def _root_positions(ch: Character, q) -> np.ndarray:
+def root_positions(ch: Character, q) -> np.ndarray:
     """Root body positions [R, K, 3] of poses q [R, K, nq] (one jitted function per character)."""
     return np.asarray(_root_position_fn(ch)(q))
 
@@ -112,7 +112,7 @@ def rollout_function(ch: Character, pconfig, econfig, n_memory: int):
 
 def rollout_metrics(ch: Character, ro: execute.Rollout, cases: TestCases, success_radius: float = 0.2,
                     fall_ratio: float = 0.7) -> RolloutMetrics:
-    root = _root_positions(ch, ro.q)
+    root = root_positions(ch, ro.q)
     goal = np.asarray(cases.goals[:, -1])
     axes = 2 if ch.spec.goal_space == "horizontal" else 3
     dist = np.linalg.norm(root[:, -1, :axes] - goal[:, :axes], axis=1)
@@ -261,7 +261,7 @@ def training_task_check(setup, econfig, state) -> TrainingTaskCheck:
     q_pol, q_rep, q_fb = jax.jit(jax.vmap(one))(state.x, tasks.goal, tasks.heading, ptask.v_prev, ptask.f_prev,
                                                 states, actions, state.gains)
     axes = 2 if ch.spec.goal_space == "horizontal" else 3
-    roots = {k: _root_positions(ch, np.asarray(q)) for k, q in
+    roots = {k: root_positions(ch, np.asarray(q)) for k, q in
              (("x", state.x.q), ("policy", q_pol), ("replay", q_rep), ("feedback", q_fb))}
     goal = np.asarray(tasks.goal)[:, None, :axes]
     dist = lambda k: np.linalg.norm(roots[k][:, -1, :axes] - goal[:, 0], axis=1)  # noqa: E731

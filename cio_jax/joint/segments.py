@@ -46,7 +46,7 @@ def make_segments(ch: Character, key, n_trials: int, n_branches: int, horizon: i
     n = n_trials * per
     k_goal, k_step = jax.random.split(key)
     sampled = tasks.sample_tasks(ch, k_goal, n, distance, max_heading_offset_deg)
-    start = tasks._root_position(ch, np.asarray(ch.reference_qpos))
+    start = tasks.root_position(ch, np.asarray(ch.reference_qpos))
     offset = sampled.goal - jnp.asarray(start, sampled.goal.dtype)
     travel = jnp.arctan2(offset[:, 1], offset[:, 0])
     heading_offset = sampled.heading - travel if ch.spec.goal_space == "horizontal" else jnp.zeros(n, offset.dtype)

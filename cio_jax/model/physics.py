@@ -22,6 +22,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from mujoco import mjx
+
+# MJX's public API has no per-stage entry points: the inverse dynamics here needs the
+# kinematics, the mass matrix and the passive forces stage by stage, so it calls the
+# stage modules of `mjx._src` directly. Pinned: mujoco-mjx 3.17.0 (pyproject.toml);
+# a MuJoCo upgrade re-checks them against `mj_inverse` (tests/test_physics.py).
 from mujoco.mjx._src import passive as mjx_passive
 from mujoco.mjx._src import smooth as mjx_smooth
 

@@ -27,7 +27,7 @@ from cio_jax.model.trajectory import Trajectory
 
 def make_problem(ch: Character, horizon: int, n_memory: int = 0) -> solver.BandedLeastSquares:
     """The trajectory optimisation problem of `ch` over T = `horizon` steps."""
-    horizon, n_memory = at_least("horizon", horizon, 2, " steps"), at_least("n_memory", n_memory, 0)
+    horizon, n_memory = at_least("horizon", horizon, 2, unit=" steps"), at_least("n_memory", n_memory, 0)
     T, nv, nf = horizon, ch.nv, 3 * ch.n_contacts
     n = trajectory.tangent_size(ch, n_memory)
     q_only = np.zeros(n, bool)

@@ -64,7 +64,7 @@ def _state_action_jacobians(problem, ch, window, start, params, first):
 
     width = 2 if first else 3
     term = solver.WindowTerm("state_action", width, (0,), fn)
-    _, jac, _ = solver.window_jacobian(problem, term, window, start, params)
+    _, jac = solver.window_jacobian(problem, term, window, start, params)
     return jac
 
 

@@ -29,6 +29,12 @@ _FLAG = "--xla_cpu_multi_thread_eigen=false"
 if _FLAG.split("=")[0] not in _os.environ.get("XLA_FLAGS", ""):
     _os.environ["XLA_FLAGS"] = (_os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
 
+# One host device per core, so that the task batch is split over the cores
+# (`cio_jax/devices.py`; CIO_JAX_HOST_DEVICES=1 keeps one device).
+from cio_jax import devices as _devices  # noqa: E402
+
+_os.environ["XLA_FLAGS"] = _devices.xla_flags_with_host_devices(_os.environ.get("XLA_FLAGS", ""))
+
 __version__ = "0.2.0"
 
 # MJX prints optional-backend notices ("Failed to import warp") when imported: keep them off

@@ -142,6 +142,20 @@ def test_contact_points_and_jacobians_match_mujoco(batch):
         _close(jac, rjac)
 
 
+def test_root_pose_matches_mujoco_kinematics(batch):
+    # The free root's closed form (no tree pass) against C's mj_kinematics at the random
+    # poses: position exact to 1e-12 m, rotation to 1e-12 (entries O(1)).
+    ch, m = batch["ch"], batch["ch"].mj_model
+    d = mujoco.MjData(m)
+    pose = jax.jit(jax.vmap(lambda q: physics.root_pose(ch, q)))
+    pos, rot = (np.asarray(x) for x in pose(batch["q"]))
+    for q, p, r in zip(batch["q"], pos, rot):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        np.testing.assert_allclose(p, d.xpos[ch.root_body], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(r, d.xmat[ch.root_body].reshape(3, 3), rtol=0, atol=1e-12)
+
+
 def test_standing_at_rest_needs_no_root_force(batch):
     # Reference pose, zero velocity and acceleration, contact forces from least squares
     # on C's Jacobians (last batch entry): the root force must vanish, 1e-9 of body

@@ -162,11 +162,10 @@ def step_residual(ch: Character, horizon: int, window: Trajectory, t, p: CostPar
     w = p.weights
     mg, _ = _scales(ch)
     q = window.q[0]
-    d = physics.forward_kinematics(ch, q)
-    pos, rot = root_pose(ch, d)
+    pos, rot = physics.root_pose(ch, q)
     lim = ch.limited_range
     ql = q[ch.limited_qpos]
-    start, _ = root_pose(ch, physics.forward_kinematics(ch, p.task.q_init))
+    start, _ = physics.root_pose(ch, p.task.q_init)
     frac = t / horizon
     axes = 2 if ch.spec.goal_space == "horizontal" else 3
     along = start + frac * (p.task.goal - start)

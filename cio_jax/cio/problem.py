@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax import solver
+from cio_jax import devices, solver
 from cio_jax.cio import costs
 from cio_jax.cio.costs import CostParams, CostWeights, TaskData
 from cio_jax.config.checks import at_least
@@ -62,19 +62,20 @@ def continuation(iteration, start: float, ramp_iterations: int):
 
 
 def batched_iterate(problem: solver.BandedLeastSquares):
-    """jit(vmap(iterate)) over tasks: (state[N], tasks[N], weights, scale) → state[N]."""
+    """jit(vmap(iterate)) over tasks, split over the devices (`devices.over_tasks`):
+    (state[N], tasks[N], weights, scale) → state[N]."""
 
     def one(state, task, weights, scale):
         return solver.iterate(problem, state, CostParams(task, weights, scale))
 
-    return jax.jit(jax.vmap(one, in_axes=(0, 0, None, None)))
+    return jax.jit(devices.over_tasks(one, in_axes=(0, 0, None, None)))
 
 
 def batched_init(problem: solver.BandedLeastSquares):
     def one(x, task, weights, scale, mu):
         return solver.init(problem, x, CostParams(task, weights, scale), mu)
 
-    return jax.jit(jax.vmap(one, in_axes=(0, 0, None, None, None)))
+    return jax.jit(devices.over_tasks(one, in_axes=(0, 0, None, None, None)))
 
 
 def initial_trajectories(ch: Character, tasks: TaskData, horizon: int, n_memory: int = 0) -> Trajectory:

@@ -6,6 +6,7 @@
        (`segments.initial_states`), sensor noise ε [N, T, ds] ~ N(0, σ_ε²)
     2. `to_iterations` Levenberg–Marquardt iterations of every task's augmented problem
        (CIO + √α((a + a_s ε) − π_θ̄(s + ε)) + √η(X ⊖ X̄)), vmapped over the N tasks
+       and split over the devices (`devices.over_tasks`, as are the linearisations and gains)
     3. feedback gains a_s from the factor of the Hessian (`gains.py`)
     4. one regression pass over all (s + ε, a + a_s ε) with ε frozen (`regression.py`),
        and over the samples of the setup's sample sources (`SampleSource`)
@@ -35,7 +36,7 @@ from typing import Protocol
 import jax
 import jax.numpy as jnp
 
-from cio_jax import solver
+from cio_jax import devices, solver
 from cio_jax.cio import problem as problem_lib
 from cio_jax.cio.costs import CostParams
 from cio_jax.joint import coupling, regression
@@ -108,18 +109,18 @@ def trajectory_optimisation(setup: Setup, x, mu, params, lin=None) -> solver.Sol
         st, _ = jax.lax.scan(lambda s, _: (solver.iterate(prob, s, p), None), st, None, length=n)
         return st
 
-    return jax.vmap(one, in_axes=(0, 0, PARAM_AXES, 0))(x, mu, params, lin)  # lin None: an empty pytree
+    return devices.over_tasks(one, in_axes=(0, 0, PARAM_AXES, 0))(x, mu, params, lin)  # lin None: an empty pytree
 
 
 def linearize(setup: Setup, x, params) -> solver.Linearization:
     """Every task's linearisation at x (vmapped)."""
-    return jax.vmap(lambda xi, p: solver.linearize(setup.problem, xi, p), in_axes=(0, PARAM_AXES))(x, params)
+    return devices.over_tasks(lambda xi, p: solver.linearize(setup.problem, xi, p), in_axes=(0, PARAM_AXES))(x, params)
 
 
 def factors(setup: Setup, x, params, lin=None):
     """Cholesky factors of every task's JᵀJ at x (`lin`: the linearisations at x, or None)."""
-    return jax.vmap(lambda xi, p, li: solver.hessian_factor(setup.problem, xi, p, lin=li),
-                    in_axes=(0, PARAM_AXES, 0))(x, params, lin)
+    return devices.over_tasks(lambda xi, p, li: solver.hessian_factor(setup.problem, xi, p, lin=li),
+                              in_axes=(0, PARAM_AXES, 0))(x, params, lin)
 
 
 def gains(setup: Setup, state: TrainState, x, params, factors_at_x) -> jax.Array:
@@ -129,7 +130,7 @@ def gains(setup: Setup, state: TrainState, x, params, factors_at_x) -> jax.Array
     if not cfg.use_gains:
         return jnp.zeros_like(state.gains)
     task_gains = lambda xi, p, f: gains_lib.feedback_gains(setup.problem, setup.ch, xi, p, f, cfg.lam)  # noqa: E731
-    compute = lambda: jax.vmap(task_gains, in_axes=(0, PARAM_AXES, 0))(x, params, factors_at_x())  # noqa: E731
+    compute = lambda: devices.over_tasks(task_gains, in_axes=(0, PARAM_AXES, 0))(x, params, factors_at_x())  # noqa: E731
     if cfg.gains_every == 1:
         return compute()
     # a real branch (the predicate is one scalar): the skipped steps cost nothing

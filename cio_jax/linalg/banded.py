@@ -26,7 +26,9 @@ vectors), with `x[k]` the `k`-th block row.
 Everything is implemented with `jax.lax.scan` over block rows (or, for `matvec`
 and `to_dense`, fully vectorised), so the cost is `O(K b² n³)` for the
 factorisation and `O(K b n² m)` for solves, and all functions are jit- and
-vmap-compatible. Only the static bandwidth `b` is looped over in Python. The public
+vmap-compatible. The dense n × n pieces (`dense_cholesky`, `triangular_solve`) are
+plain XLA ops too, not LAPACK calls (see `dense_cholesky` for why). Only the static
+bandwidth `b` is looped over in Python. The public
 functions are wrapped in `jax.jit` (so eager calls compile once per shape rather
 than re-tracing the scans on every call); they compose with outer `jit`/`vmap`/`grad`
 as usual.
@@ -37,7 +39,6 @@ from typing import NamedTuple
 import jax
 import jax.lax as lax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 
 
 class BandedMatrix(NamedTuple):
@@ -108,7 +109,7 @@ def cholesky(a: BandedMatrix) -> BandedCholesky:
     (their out-of-matrix blocks of `L` come out exactly zero).
 
     If `A` is not positive definite the result contains NaNs (as for
-    `jnp.linalg.cholesky`).
+    `jnp.linalg.cholesky`; the diagonal blocks are factored by `dense_cholesky`).
 
     **Arguments:**
 
@@ -136,11 +137,11 @@ def cholesky(a: BandedMatrix) -> BandedCholesky:
             for e in range(d + 1, bp1):
                 acc = acc - row[e] @ prev_row[e - d].T
             # X = acc L[k-d,k-d]^{-T}  <=>  L[k-d,k-d] Xᵀ = accᵀ
-            row[d] = jsl.solve_triangular(prev_row[0], acc.T, lower=True).T
+            row[d] = triangular_solve(prev_row[0], acc.T).T
         acc = a_row[0]
         for e in range(1, bp1):
             acc = acc - row[e] @ row[e].T
-        row[0] = jnp.linalg.cholesky(acc)
+        row[0] = dense_cholesky(acc)
         row = jnp.stack(row)
         new_prev = jnp.concatenate([row[None], prev], axis=0)[:b]
         return new_prev, row
@@ -180,7 +181,7 @@ def solve_lower(l: BandedCholesky, rhs: jax.Array) -> jax.Array:
         acc = r
         for d in range(1, b + 1):
             acc = acc - l_row[d] @ prev[d - 1]
-        y = jsl.solve_triangular(l_row[0], acc, lower=True)
+        y = triangular_solve(l_row[0], acc)
         new_prev = jnp.concatenate([y[None], prev], axis=0)[:b]
         return new_prev, y
 
@@ -225,7 +226,7 @@ def solve_upper(l: BandedCholesky, rhs: jax.Array) -> jax.Array:
         acc = r
         for d in range(1, b + 1):
             acc = acc - below_k[d].T @ nxt[d - 1]
-        x = jsl.solve_triangular(below_k[0], acc, lower=True, trans="T")
+        x = triangular_solve(below_k[0], acc, transpose=True)
         new_nxt = jnp.concatenate([x[None], nxt], axis=0)[:b]
         return new_nxt, x
 
@@ -336,7 +337,7 @@ def inverse_band(l: BandedCholesky) -> BandedMatrix:
     dtype = blocks.dtype
     eye = jnp.eye(n, dtype=dtype)
     if b == 0:
-        inv = jax.vmap(lambda d: jsl.solve_triangular(d, eye, lower=True))(blocks[:, 0])
+        inv = jax.vmap(lambda d: triangular_solve(d, eye))(blocks[:, 0])
         return BandedMatrix(jnp.einsum("kji,kjl->kil", inv, inv)[:, None])
     # below[i, p] = L[i+1+p, i] (zero past the last row)
     padded = jnp.concatenate([blocks, jnp.zeros((b,) + blocks.shape[1:], dtype)], axis=0)
@@ -345,9 +346,8 @@ def inverse_band(l: BandedCholesky) -> BandedMatrix:
     def step(window, inputs):
         diag, g = inputs  # L[i, i] [n, n], L[i+1+p, i] [b, n, n]
         # U[q] = Z[i, i+1+q] = −L_ii^{-T} Σ_p g[p]ᵀ W[p, q]
-        # one triangular solve per row (L_ii⁻¹), the rest are products: independent
-        # batched LAPACK calls running concurrently can deadlock jaxlib's CPU pool
-        inv_diag = jsl.solve_triangular(diag, eye, lower=True)
+        # one triangular solve per row (L_ii⁻¹), the rest are products
+        inv_diag = triangular_solve(diag, eye)
         sums = jnp.einsum("pji,pqjk->qik", g, window)
         upper = -jnp.einsum("ji,qjk->qik", inv_diag, sums)
         rhs = inv_diag - jnp.einsum("pji,pkj->ik", g, upper)
@@ -369,31 +369,59 @@ def inverse_band(l: BandedCholesky) -> BandedMatrix:
     return BandedMatrix(jnp.stack(out, axis=1))
 
 
-def spd_solve(a, b) -> jax.Array:
-    """x = a⁻¹ b for a symmetric positive-definite a [m, m], b [m, k], by a Cholesky
-    factorisation written in plain JAX ops (`lax.fori_loop` over columns).
+_LEAF = 8  # dense pieces of at most this size are unrolled column by column
 
-    Not `jnp.linalg.solve`: jaxlib 0.10's CPU LAPACK kernels split a batch over XLA's
-    intra-op thread pool and block until it is done, and two such batched calls running
-    concurrently in one program deadlock a 2-thread pool (observed in the outer step)."""
+
+def dense_cholesky(a) -> jax.Array:
+    """Lower Cholesky factor L of a symmetric positive-definite a [m, m] (a = L Lᵀ), in
+    plain XLA ops, recursively by halves:
+
+        L₁₁ = chol(a₁₁),   L₂₁ = a₂₁ L₁₁⁻ᵀ,   L₂₂ = chol(a₂₂ − L₂₁ L₂₁ᵀ),
+
+    down to pieces of `_LEAF` columns, unrolled. NaNs where a is not positive definite, as
+    for `jnp.linalg.cholesky`.
+
+    Not `jnp.linalg.cholesky`: jaxlib 0.10's batched CPU potrf kernel splits its batch over
+    XLA's intra-op thread pool and blocks until it is done, so two such calls at once (two
+    host devices factoring their shares of the tasks, `cio_jax/devices.py`, or two batched
+    calls in one program) deadlock a 2-thread pool. By halves, the biped's banded
+    factorisation (41 blocks of 42 × 42, 16 tasks a device) runs about 1.5× faster than
+    with a `fori_loop` over columns."""
     m = a.shape[-1]
-    idx = jnp.arange(m)
+    if m <= _LEAF:
+        cols = []
+        for j in range(m):
+            col = a[:, j] - sum((cols[k] * cols[k][j] for k in range(j)), jnp.zeros_like(a[:, j]))
+            d = jnp.sqrt(col[j])
+            cols.append(jnp.where(jnp.arange(m) >= j, col / d, 0.0))
+        return jnp.stack(cols, axis=1)
+    h = m // 2
+    l11 = dense_cholesky(a[:h, :h])
+    l21 = triangular_solve(l11, a[h:, :h].T).T
+    l22 = dense_cholesky(a[h:, h:] - l21 @ l21.T)
+    top = jnp.concatenate([l11, jnp.zeros((h, m - h), a.dtype)], axis=1)
+    return jnp.concatenate([top, jnp.concatenate([l21, l22], axis=1)], axis=0)
 
-    def column(j, l):
-        prev = jnp.where(idx < j, l[j], 0.0)  # L[j, :j]
-        d = jnp.sqrt(a[j, j] - prev @ prev)
-        col = (a[:, j] - l @ prev) / d
-        col = jnp.where(idx > j, col, jnp.where(idx == j, d, 0.0))
-        return l.at[:, j].set(col)
 
-    l = jax.lax.fori_loop(0, m, column, jnp.zeros_like(a))
+def triangular_solve(l, b, transpose: bool = False) -> jax.Array:
+    """x = L⁻¹ b (or L⁻ᵀ b with `transpose`) for a lower-triangular L [m, m], b [m] or
+    [m, k]: substitution row by row in plain XLA ops (`lax.fori_loop`; not LAPACK's trsm,
+    for the reason given in `dense_cholesky`). x starts at 0 and is filled in order, so
+    `row @ x` only sums the entries already solved. (Blocked by halves as in
+    `dense_cholesky`, the solve measured 1.4× slower on the biped's blocks and compiled
+    longer.)"""
+    m = l.shape[-1]
 
-    def forward(i, y):  # L y = b
-        return y.at[i].set((b[i] - l[i] @ jnp.where(idx[:, None] < i, y, 0.0)) / l[i, i])
+    def row(k, x):
+        i = m - 1 - k if transpose else k
+        coeffs = l[:, i] if transpose else l[i]
+        return x.at[i].set((b[i] - coeffs @ x) / l[i, i])
 
-    def backward(k, x):  # Lᵀ x = y
-        i = m - 1 - k
-        return x.at[i].set((y[i] - l[:, i] @ jnp.where(idx[:, None] > i, x, 0.0)) / l[i, i])
+    return jax.lax.fori_loop(0, m, row, jnp.zeros_like(b))
 
-    y = jax.lax.fori_loop(0, m, forward, jnp.zeros_like(b))
-    return jax.lax.fori_loop(0, m, backward, jnp.zeros_like(b))
+
+def spd_solve(a, b) -> jax.Array:
+    """x = a⁻¹ b for a symmetric positive-definite a [m, m], b [m, k]: `dense_cholesky`
+    and two `triangular_solve`s, all plain XLA ops (not `jnp.linalg.solve`, see there)."""
+    l = dense_cholesky(a)
+    return triangular_solve(l, triangular_solve(l, b), transpose=True)

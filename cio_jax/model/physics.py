@@ -21,6 +21,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
 from mujoco import mjx
 
 # MJX's public API has no per-stage entry points: the inverse dynamics here needs the
@@ -30,7 +31,7 @@ from mujoco import mjx
 from mujoco.mjx._src import passive as mjx_passive
 from mujoco.mjx._src import smooth as mjx_smooth
 
-from cio_jax.model import fluid
+from cio_jax.model import configuration, fluid
 from cio_jax.model.character import Character
 
 
@@ -46,6 +47,21 @@ def forward_kinematics(ch: Character, q) -> mjx.Data:
     `mjx.jac` needs."""
     d = mjx.make_data(ch.mjx_model).replace(qpos=q)
     return mjx_smooth.com_pos(ch.mjx_model, mjx_smooth.kinematics(ch.mjx_model, d))
+
+
+def root_pose(ch: Character, q) -> tuple[jax.Array, jax.Array]:
+    """Root body position [3] and rotation matrix [3, 3] at pose q [nq]. A free root joint
+    places its body directly (MuJoCo's kinematics: x = q[a : a+3], quaternion q[a+3 : a+7]
+    normalised), so no pass over the tree is needed; a planar root takes the forward
+    kinematics."""
+    m = ch.mj_model
+    joint = m.joint(ch.spec.root_joints[0])
+    if int(joint.type[0]) == mujoco.mjtJoint.mjJNT_FREE:
+        a = int(joint.qposadr[0])
+        quat = q[a + 3:a + 7] / jnp.linalg.norm(q[a + 3:a + 7])
+        return q[a:a + 3], configuration.quat_to_mat(quat)
+    d = forward_kinematics(ch, q)
+    return d.xpos[ch.root_body], d.xmat[ch.root_body]
 
 
 def contact_points(ch: Character, d: mjx.Data) -> jax.Array:

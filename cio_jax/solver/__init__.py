@@ -7,18 +7,20 @@ from cio_jax.solver.least_squares import (
     Params,
     Step,
     WindowTerm,
+    assemble,
     cost,
     gradient_derivative,
     hessian_factor,
     linearize,
     retract_all,
     term_costs,
+    term_jacobian,
     window_jacobian,
 )
 from cio_jax.solver.levenberg_marquardt import Solution, SolverState, damped, init, iterate, solve
 
 __all__ = [
-    "BandedLeastSquares", "Linearization", "Params", "Solution", "SolverState", "Step", "WindowTerm", "cost", "damped",
+    "BandedLeastSquares", "Linearization", "Params", "Solution", "SolverState", "Step", "WindowTerm", "assemble", "cost", "damped",
     "gradient_derivative", "hessian_factor", "init", "iterate", "linearize", "retract_all", "solve", "term_costs",
-    "window_jacobian",
+    "term_jacobian", "window_jacobian",
 ]

@@ -113,32 +113,74 @@ def window_jacobian(problem, term, window, start, params):
         moved = jax.vmap(problem.retract)(window, delta)
         return term.fn(moved, start, params)
 
-    zero = jnp.zeros(active.size, dtype)
-    r = residual(zero)
-    jac = jnp.zeros((r.shape[0], w * n), dtype).at[:, active].set(jax.jacfwd(residual)(zero))
+    def with_value(reduced):  # the residual as jacfwd's aux: its primal pass, not a second one
+        r = residual(reduced)
+        return r, r
+
+    reduced_jac, r = jax.jacfwd(with_value, has_aux=True)(jnp.zeros(active.size, dtype))
+    jac = jnp.zeros((r.shape[0], w * n), dtype).at[:, active].set(reduced_jac)
     return r, jac.reshape(r.shape[0], w, n)
+
+
+def term_jacobian(problem: BandedLeastSquares, term: WindowTerm, x, params):
+    """One term's residuals [K, m] and Jacobians [K, m, width, n] on its K windows of x."""
+    starts = np.asarray(term.starts, np.int32)
+    windows = _windows(x, starts, term.width)
+    return jax.vmap(lambda w, s: window_jacobian(problem, term, w, s, params))(windows, jnp.asarray(starts))
+
+
+def _live_lengths(term: WindowTerm, n: int) -> list[int]:
+    """Per window step, the length of the tangent prefix the term's Jacobian can be nonzero
+    on (up to the last entry of `tangent_mask`; n without a mask)."""
+    if term.tangent_mask is None:
+        return [n] * term.width
+    mask = np.asarray(term.tangent_mask, bool)
+    return [int(np.flatnonzero(row)[-1]) + 1 if row.any() else 0 for row in mask]
+
+
+def _add_rows(target, starts: np.ndarray, offset, update):
+    """target[starts + offset] += update: a static slice when the starts are consecutive
+    (every term of a trajectory problem), else a scatter."""
+    first = int(starts[0])
+    if np.array_equal(starts, np.arange(first, first + starts.size)):
+        index = (slice(first + offset[0], first + offset[0] + starts.size),) + tuple(offset[1:])
+        return target.at[index].add(update)
+    return target.at[(starts + offset[0],) + tuple(offset[1:])].add(update)
+
+
+def assemble(problem: BandedLeastSquares, jacobians) -> Linearization:
+    """Cost, gradient Jᵀr and block-banded JᵀJ from every term's (r, J) (`term_jacobian`).
+
+    A term's window products JᵀJ [K, a, a] come from one batched matrix product over the
+    live columns only (a = Σ of `_live_lengths`, the rest of J is zero by the mask); its
+    blocks (i, j), i ≥ j, are added to the band at rows starts + i, offset i − j."""
+    S, n, b = problem.n_steps, problem.tangent_size, problem.bandwidth
+    dtype = jacobians[0][1].dtype
+    grad = jnp.zeros((S, n), dtype)
+    hess = jnp.zeros((S, b + 1, n, n), dtype)
+    total = jnp.zeros((), dtype)
+    for term, (r, jac) in zip(problem.terms, jacobians):
+        starts = np.asarray(term.starts, np.int32)
+        total = total + 0.5 * jnp.sum(r**2)
+        g = jnp.einsum("kmin,km->kin", jac, r)  # [K, w, n]
+        lengths = _live_lengths(term, n)
+        offsets = np.concatenate([[0], np.cumsum(lengths)])
+        live = jnp.concatenate([jac[:, :, i, :lengths[i]] for i in range(term.width)], axis=-1)  # [K, m, a]
+        products = jnp.einsum("kma,kmc->kac", live, live)  # [K, a, a]
+        for i in range(term.width):
+            grad = _add_rows(grad, starts, (i,), g[:, i])
+            for j in range(i + 1):
+                li, lj = lengths[i], lengths[j]
+                if li == 0 or lj == 0:
+                    continue
+                block = products[:, offsets[i]:offsets[i] + li, offsets[j]:offsets[j] + lj]
+                hess = _add_rows(hess, starts, (i, i - j, slice(0, li), slice(0, lj)), block)
+    return Linearization(cost=total, gradient=grad, hessian=banded.BandedMatrix(hess))
 
 
 def linearize(problem: BandedLeastSquares, x, params) -> Linearization:
     """Cost, gradient Jᵀr and Gauss–Newton Hessian JᵀJ (block-banded) at x."""
-    S, n, b = problem.n_steps, problem.tangent_size, problem.bandwidth
-    dtype = jax.tree.leaves(x)[0].dtype
-    grad = jnp.zeros((S, n), dtype)
-    hess = jnp.zeros((S, b + 1, n, n), dtype)
-    total = jnp.zeros((), dtype)
-    for term in problem.terms:
-        starts = np.asarray(term.starts, np.int32)
-        windows = _windows(x, starts, term.width)
-        r, jac = jax.vmap(lambda w, s: window_jacobian(problem, term, w, s, params))(
-            windows, jnp.asarray(starts))
-        total = total + 0.5 * jnp.sum(r**2)
-        g = jnp.einsum("kmin,km->kin", jac, r)  # [K, w, n]
-        for i in range(term.width):
-            grad = grad.at[starts + i].add(g[:, i])
-            for j in range(i + 1):
-                block = jnp.einsum("kmp,kmq->kpq", jac[:, :, i], jac[:, :, j])
-                hess = hess.at[starts + i, i - j].add(block)
-    return Linearization(cost=total, gradient=grad, hessian=banded.BandedMatrix(hess))
+    return assemble(problem, [term_jacobian(problem, term, x, params) for term in problem.terms])
 
 
 def retract_all(problem: BandedLeastSquares, x, delta):

@@ -64,14 +64,16 @@ def iterate(problem: BandedLeastSquares, state: SolverState, params, trials: int
     """One Levenberg–Marquardt iteration (one task; vmap for a batch).
 
     One linearisation (or `lin`, already computed at `state.x` with these params), then
-    `trials` damped solves with μ, 4μ, 16μ, …: the first that lowers the cost is taken
-    (solves and cost evaluations are cheap next to the Jacobian), μ ← μ/3 after it; if
-    none does, x stays and μ ← 4^trials μ."""
+    up to `trials` damped solves with μ, 4μ, 16μ, …: the first that lowers the cost is
+    taken, μ ← μ/3 after it; if none does, x stays and μ ← 4^trials μ. A trial runs only
+    while the previous ones were rejected (a `while_loop`; under vmap, while any task of
+    the batch is still rejected)."""
     if lin is None:
         lin = linearize(problem, state.x, params)
+    dtype = lin.cost.dtype
 
-    def trial(carry, k):
-        x, c, mu_next, done = carry
+    def trial(carry):
+        k, x, c, mu_next, done = carry
         mu_k = state.mu * 4.0**k
         factor = banded.cholesky(damped(lin.hessian, mu_k))
         delta = -banded.solve(factor, lin.gradient)
@@ -79,13 +81,13 @@ def iterate(problem: BandedLeastSquares, state: SolverState, params, trials: int
         c_new = cost(problem, x_new, params)
         take = (~done) & jnp.isfinite(c_new) & (c_new < lin.cost)
         x = jax.tree.map(lambda a, b: jnp.where(take, a, b), x_new, x)
-        return (x, jnp.where(take, c_new, c), jnp.where(take, mu_k / 3.0, mu_next), done | take), None
+        return k + 1, x, jnp.where(take, c_new, c), jnp.where(take, mu_k / 3.0, mu_next), done | take
 
-    # a scan, not a Python loop: one copy of the cost graph to compile
     # on rejection x stays: report its cost (the smaller of two summation orders, so the
     # history never rises by a rounding unit; `state.cost` may be unset, i.e. inf)
-    carry = (state.x, jnp.minimum(state.cost, lin.cost), state.mu * 4.0**trials, jnp.asarray(False))
-    (x, c, mu_next, done), _ = jax.lax.scan(trial, carry, jnp.arange(trials, dtype=lin.cost.dtype))
+    carry = (jnp.zeros((), dtype), state.x, jnp.minimum(state.cost, lin.cost), state.mu * 4.0**trials,
+             jnp.asarray(False))
+    _, x, c, mu_next, done = jax.lax.while_loop(lambda cr: (cr[0] < trials) & ~cr[4], trial, carry)
     return SolverState(x=x, cost=c, mu=jnp.clip(mu_next, mu_min, mu_max),
                        gradient_norm=jnp.sqrt(jnp.sum(lin.gradient**2)), accepted=done)
 

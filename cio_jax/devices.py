@@ -1,0 +1,109 @@
+"""The task batch over devices: N independent tasks split over D devices.
+
+Every batched stage of the method (the Levenberg–Marquardt iterations, the linearisations,
+the feedback gains) is a `vmap` over tasks that never mixes them. `over_tasks(fn, in_axes)`
+is that vmap, wrapped — when the machine has more than one device — in `jax.shard_map` over
+a one-axis mesh named "tasks": every device runs the same compiled program on its N / D
+tasks, and nothing is communicated inside the stage. Arguments with axis `None` (the
+shared policy, weights, scalars) are replicated. When D does not divide N the batch is
+padded with copies of task 0 and the padding dropped from the result.
+
+The same code path splits the batch over several GPUs, and over hosts once
+`jax.distributed.initialize()` has made their devices one list.
+
+CPU cores as devices: XLA's CPU backend is one device by default, and with its Eigen pool
+off (`cio_jax/__init__.py`) a program runs on one core. `cio_jax` therefore asks XLA for one
+host device per core (`--xla_force_host_platform_device_count`) before JAX starts its CPU
+backend; CIO_JAX_HOST_DEVICES=<k> chooses k (1: one device, the batch unsplit). It has no
+effect when JAX's backend was started before `cio_jax` was imported, or when XLA_FLAGS
+already names a device count.
+
+Shapes: leading axis N (tasks) on every argument with in_axis 0 and on every output.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh
+from jax.sharding import PartitionSpec as P
+
+AXIS = "tasks"
+ENV_HOST_DEVICES = "CIO_JAX_HOST_DEVICES"
+
+
+def host_device_count() -> int:
+    """The number of host devices `cio_jax` asks XLA for: $CIO_JAX_HOST_DEVICES, else
+    the cores this process may run on."""
+    chosen = os.environ.get(ENV_HOST_DEVICES, "").strip()
+    if chosen:
+        if not chosen.isdigit() or int(chosen) < 1:
+            raise ValueError(f"{ENV_HOST_DEVICES}: must be an integer >= 1, got {chosen!r}")
+        return int(chosen)
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def xla_flags_with_host_devices(flags: str) -> str:
+    """XLA_FLAGS with the host device count added (unchanged if it names one already)."""
+    if "xla_force_host_platform_device_count" in flags:
+        return flags
+    return f"{flags} --xla_force_host_platform_device_count={host_device_count()}".strip()
+
+
+@functools.cache
+def task_mesh() -> Mesh | None:
+    """The one-axis mesh over all devices of the default backend; None for one device."""
+    devices = jax.devices()
+    return None if len(devices) == 1 else Mesh(np.asarray(devices), (AXIS,))
+
+
+def _is_none(a) -> bool:
+    return a is None
+
+
+def _leaf_axes(axis, arg):
+    """The in_axes prefix `axis` broadcast to every leaf of `arg` (0 or None per leaf)."""
+    if axis is None or isinstance(axis, int):
+        return jax.tree.map(lambda _: axis, arg)
+    return jax.tree.map(lambda ax, sub: jax.tree.map(lambda _: ax, sub), axis, arg, is_leaf=_is_none)
+
+
+def _per_task(fn, axes, arg):
+    """fn(leaf) on the leaves of `arg` with axis 0, the others unchanged."""
+    return jax.tree.map(lambda ax, a: a if ax is None else fn(a), axes, arg, is_leaf=_is_none)
+
+
+def over_tasks(fn, in_axes=0):
+    """`jax.vmap(fn, in_axes)` (outputs on axis 0), split over `task_mesh()` when there is
+    one. `in_axes`: as for vmap, with 0 or None per leaf (0: per task, None: shared)."""
+    batched = jax.vmap(fn, in_axes=in_axes)
+
+    def run(*args):
+        mesh = task_mesh()
+        if mesh is None:
+            return batched(*args)
+        axes = in_axes if isinstance(in_axes, (tuple, list)) else (in_axes,) * len(args)
+        leaf_axes = [_leaf_axes(ax, arg) for ax, arg in zip(axes, args)]
+        flat = [ax for tree in leaf_axes for ax in jax.tree.leaves(tree, is_leaf=_is_none)]
+        if any(ax not in (0, None) for ax in flat) or 0 not in flat:
+            raise ValueError(f"over_tasks: in_axes must be 0 or None per leaf, one 0 at least; got {in_axes!r}")
+        sizes = [a.shape[0] for tree, arg in zip(leaf_axes, args)
+                 for ax, a in zip(jax.tree.leaves(tree, is_leaf=_is_none), jax.tree.leaves(arg)) if ax == 0]
+        n = sizes[0]
+        pad = (-n) % mesh.size
+        if pad:
+            args = tuple(_per_task(lambda a: jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)]), ax, arg)
+                         for ax, arg in zip(leaf_axes, args))
+        specs = tuple(jax.tree.map(lambda ax: P() if ax is None else P(AXIS), tree, is_leaf=_is_none)
+                      for tree in leaf_axes)
+        out = jax.shard_map(batched, mesh=mesh, in_specs=specs, out_specs=P(AXIS), check_vma=False)(*args)
+        return jax.tree.map(lambda a: a[:n], out) if pad else out
+
+    return run

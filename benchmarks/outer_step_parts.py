@@ -66,6 +66,7 @@ def coupled_inputs(overrides):
     import jax
     import jax.numpy as jnp
 
+    from cio_jax import devices
     from cio_jax.config.build import build_setup
     from cio_jax.joint import outer
 
@@ -75,7 +76,7 @@ def coupled_inputs(overrides):
     key = jax.random.PRNGKey(1)
     alpha = outer.coupling_weight(setup, state.iteration)
     params = jax.jit(lambda st, k: outer.task_params(setup, st, k, alpha))(state, key)
-    return setup, state, params, key
+    return setup, *devices.place((state, params, key))
 
 
 def timed(name, fn, inputs, repeats):

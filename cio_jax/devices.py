@@ -18,6 +18,10 @@ backend; CIO_JAX_HOST_DEVICES=<k> chooses k (1: one device, the batch unsplit). 
 effect when JAX's backend was started before `cio_jax` was imported, or when XLA_FLAGS
 already names a device count.
 
+A jitted function whose body uses `over_tasks` runs on all devices, so its array
+arguments must be on all of them; `on_mesh(jitted)` moves arguments that live on one
+device (outputs of other computations, loaded checkpoints) onto the mesh before each call.
+
 Shapes: leading axis N (tasks) on every argument with in_axis 0 and on every output.
 """
 
@@ -29,7 +33,7 @@ import os
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh
+from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 AXIS = "tasks"
@@ -107,3 +111,40 @@ def over_tasks(fn, in_axes=0):
         return jax.tree.map(lambda a: a[:n], out) if pad else out
 
     return run
+
+
+def place(tree):
+    """Every JAX array of `tree` not already on all the mesh's devices, replicated onto
+    them (NumPy arrays and Python numbers are left as they are: JAX places them)."""
+    mesh = task_mesh()
+    if mesh is None:
+        return tree
+    everywhere = set(mesh.devices.flat)
+    replicated = NamedSharding(mesh, P())
+
+    def one(a):
+        if isinstance(a, jax.Array) and set(a.sharding.device_set) != everywhere:
+            return jax.device_put(a, replicated)
+        return a
+
+    return jax.tree.map(one, tree)
+
+
+class on_mesh:  # noqa: N801  (used like a function: on_mesh(jax.jit(f)))
+    """A jitted function (or its `.lower(...)`, `.compile()` forms) that `place`s its
+    arguments first; other attributes are the wrapped function's."""
+
+    def __init__(self, inner):
+        self._inner = inner
+
+    def __call__(self, *args):
+        return self._inner(*place(args))
+
+    def lower(self, *args):
+        return on_mesh(self._inner.lower(*place(args)))
+
+    def compile(self):
+        return on_mesh(self._inner.compile())
+
+    def __getattr__(self, name):
+        return getattr(self._inner, name)

@@ -1,7 +1,9 @@
 """The task batch split over two host devices (`cio_jax.devices`) equals the unsplit batch.
 
 The device count is fixed when JAX starts its CPU backend, so the checks run in a fresh
-process with CIO_JAX_HOST_DEVICES=2 (on any machine, one core or many).
+process with CIO_JAX_HOST_DEVICES=2 (on any machine, one core or many). On a machine with
+several cores the whole suite runs split too (one host device per core), so every oracle
+test also checks the split path.
 """
 
 import json
@@ -48,6 +50,9 @@ SCRIPT = textwrap.dedent("""
         out["bad_axis"] = "accepted"
     except ValueError as e:
         out["bad_axis"] = str(e)
+    if sys.argv[1] == "toy":
+        print("RESULT " + json.dumps(out))
+        raise SystemExit
 
     # three LM iterations of three hopper tasks (T = 4): split against unsplit
     ch = cio_jax.load_character(HOPPER)
@@ -69,20 +74,24 @@ SCRIPT = textwrap.dedent("""
     out["cost_whole"] = np.asarray(b.cost).tolist()
     out["x_max_rel_error"] = max(float(np.max(np.abs(np.asarray(p) - np.asarray(q)))
                                        / (1.0 + float(np.max(np.abs(np.asarray(q))))))
-                                 for p, q in zip(jax.tree.leaves(a.x), jax.tree.leaves(b.x)))
+                                 for p, q in zip(jax.tree.leaves(a.x), jax.tree.leaves(b.x)) if q.size)
     print("RESULT " + json.dumps(out))
 """)
 
 
-@pytest.fixture(scope="module")
-def two_devices():
+def _run(part: str) -> dict:
     env = dict(os.environ, **{devices.ENV_HOST_DEVICES: "2"})
     env.pop("XLA_FLAGS", None)
-    done = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, env=env, timeout=900,
+    done = subprocess.run([sys.executable, "-c", SCRIPT, part], capture_output=True, text=True, env=env, timeout=900,
                           cwd=os.path.dirname(os.path.dirname(__file__)))
     lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
     assert done.returncode == 0 and lines, done.stderr[-3000:]
     return json.loads(lines[-1][len("RESULT "):])
+
+
+@pytest.fixture(scope="module")
+def two_devices():
+    return _run("toy")
 
 
 def test_two_host_devices_and_a_mesh(two_devices):
@@ -95,11 +104,13 @@ def test_over_tasks_equals_vmap_with_padding(two_devices):
     assert "in_axes must be 0 or None" in two_devices["bad_axis"]
 
 
-def test_split_solve_equals_unsplit(two_devices):
+@pytest.mark.slow  # compiles the hopper's LM iteration twice, split and unsplit (3–6 min cold)
+def test_split_solve_equals_unsplit():
     # Each device runs the per-task program on its share of the batch (2 + 1 padded to
     # 2 + 2): the same float64 arithmetic up to XLA's batching of reductions (~1e-15
     # relative); accept/reject decisions are far from ties, so after 3 iterations costs
     # agree to 1e-10 relative and trajectories to 1e-9 (relative to their scale).
+    two_devices = _run("solve")
     assert two_devices["shards"] == 2
     for a, b in zip(two_devices["cost_split"], two_devices["cost_whole"]):
         assert a == pytest.approx(b, rel=1e-10)

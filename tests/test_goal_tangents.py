@@ -130,6 +130,7 @@ def test_outer_goal_tangent_samples_are_each_task_moved_alone(hopper):
     # (~1e-15), amplified by the solve with JᵀJ + 1e-8 I (condition ~1e8 on these rest
     # trajectories; measured 7e-11 on s and 3.5e-9 on a): asserted to 1e-7 relative; and
     # they differ from the unmoved samples.
+    from cio_jax import devices
     from cio_jax.joint import coupling, outer, policy, regression, segments
 
     draws = 1
@@ -141,6 +142,7 @@ def test_outer_goal_tangent_samples_are_each_task_moved_alone(hopper):
     s = outer.make_setup(hopper, cfg, segs, sample_sources=(source,))
     state = outer.init_state(s, jax.random.PRNGKey(1))
     params = outer.task_params(s, state, jax.random.PRNGKey(2), 10.0)
+    state, params = devices.place((state, params))  # on every device, as the sharded stages need
     key = jax.random.PRNGKey(4)
     lin = jax.jit(lambda x, p: outer.linearize(s, x, p))(state.x, params)
     factors = jax.jit(lambda x, p, li: outer.factors(s, x, p, li))(state.x, params, lin)

@@ -68,14 +68,14 @@ def batched_iterate(problem: solver.BandedLeastSquares):
     def one(state, task, weights, scale):
         return solver.iterate(problem, state, CostParams(task, weights, scale))
 
-    return jax.jit(devices.over_tasks(one, in_axes=(0, 0, None, None)))
+    return devices.on_mesh(jax.jit(devices.over_tasks(one, in_axes=(0, 0, None, None))))
 
 
 def batched_init(problem: solver.BandedLeastSquares):
     def one(x, task, weights, scale, mu):
         return solver.init(problem, x, CostParams(task, weights, scale), mu)
 
-    return jax.jit(devices.over_tasks(one, in_axes=(0, 0, None, None, None)))
+    return devices.on_mesh(jax.jit(devices.over_tasks(one, in_axes=(0, 0, None, None, None))))
 
 
 def initial_trajectories(ch: Character, tasks: TaskData, horizon: int, n_memory: int = 0) -> Trajectory:

@@ -100,6 +100,7 @@ def load_run(checkpoint, execution: dict | None = None):
     overrides its execution settings."""
     import jax
 
+    from cio_jax import devices
     from cio_jax.joint import checkpoint as checkpoint_lib
     from cio_jax.joint import outer
 
@@ -109,4 +110,4 @@ def load_run(checkpoint, execution: dict | None = None):
         cfg.execution = OmegaConf.merge(cfg.execution, execution)
     setup, ecfg = build_setup(cfg)
     state, meta = checkpoint_lib.load(checkpoint, outer.init_state(setup, jax.random.PRNGKey(0)))
-    return cfg, setup, ecfg, state, meta
+    return cfg, setup, ecfg, devices.place(state), meta

@@ -226,9 +226,10 @@ def outer_step(setup: Setup, state: TrainState, key) -> tuple[TrainState, OuterM
 
 
 def compiled_outer_step(setup: Setup):
-    """jit(outer_step) for this setup: (state, key) → (state, metrics). Donates nothing,
-    so a caller may keep the previous state (checkpoints)."""
-    return jax.jit(lambda state, key: outer_step(setup, state, key))
+    """jit(outer_step) for this setup: (state, key) → (state, metrics), its arguments
+    placed on all devices (`devices.on_mesh`). Donates nothing, so a caller may keep the
+    previous state (checkpoints)."""
+    return devices.on_mesh(jax.jit(lambda state, key: outer_step(setup, state, key)))
 
 
 def iteration_key(seed: int, iteration: int):

@@ -21,8 +21,8 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import statistics
-import time
+
+from timing import timed
 
 
 def main():
@@ -47,7 +47,7 @@ def main():
         "gains": lambda st, p, k: outer.gains(setup, st, st.x, p, lambda: outer.factors(setup, st.x, p)),
         "regression": lambda st, p, k: outer.regress(setup, st, outer.samples(setup, st.x, p), p, st.gains, k),
     }
-    rows = {name: timed(name, fn, (state, params, key), args.repeats) for name, fn in parts.items()}
+    rows = {name: timed(name, fn, (state, params, key), args.repeats)[0] for name, fn in parts.items()}
     total = rows["outer_step"]["median_s"]
     for name in ("to_iterations", "gains", "regression"):
         rows[name]["fraction_of_step"] = rows[name]["median_s"] / total
@@ -79,24 +79,6 @@ def coupled_inputs(overrides):
     return setup, *devices.place((state, params, key))
 
 
-def timed(name, fn, inputs, repeats):
-    """Compile time apart, then the median of `repeats` calls ended by block_until_ready."""
-    import jax
-
-    t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*inputs).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(*inputs))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(*inputs))
-        times.append(time.perf_counter() - t0)
-    row = {"compile_s": compile_s, "median_s": statistics.median(times)}
-    print(f"{name:14s} compile {compile_s:7.1f} s   run {row['median_s']:.3f} s (median of {repeats})", flush=True)
-    return row
-
-
 def compare_variants(args, out):
     from cio_jax.joint import outer
 
@@ -105,7 +87,7 @@ def compare_variants(args, out):
         overrides = list(args.overrides) + variant.split()
         setup, state, params, key = coupled_inputs(overrides)
         rows[variant or "base"] = timed(variant or "base", lambda st, k: outer.outer_step(setup, st, k),
-                                        (state, key), args.repeats)
+                                        (state, key), args.repeats)[0]
     base = rows["base"]["median_s"]
     for row in rows.values():
         row["ratio_to_base"] = row["median_s"] / base

@@ -25,25 +25,8 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import statistics
-import time
 
-
-def timed(name, fn, inputs, repeats):
-    import jax
-
-    t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*inputs).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(*inputs))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(*inputs))
-        times.append(time.perf_counter() - t0)
-    row = {"compile_s": round(compile_s, 2), "median_s": statistics.median(times)}
-    print(f"{name:22s} compile {compile_s:7.1f} s   run {row['median_s'] * 1e3:9.2f} ms", flush=True)
-    return row, compiled
+from timing import timed
 
 
 def main():

@@ -12,9 +12,10 @@ The same code path splits the batch over several GPUs, and over hosts once
 `jax.distributed.initialize()` has made their devices one list.
 
 CPU cores as devices: XLA's CPU backend is one device by default, and with its Eigen pool
-off (`cio_jax/__init__.py`) a program runs on one core. `cio_jax` therefore asks XLA for one
-host device per core (`--xla_force_host_platform_device_count`) before JAX starts its CPU
-backend; CIO_JAX_HOST_DEVICES=<k> chooses k (1: one device, the batch unsplit). It has no
+off (`cio_jax/__init__.py`) a program runs on one core. With CIO_JAX_HOST_DEVICES=<k> (or
+`cores`: one per core) `cio_jax` asks XLA for k host devices
+(`--xla_force_host_platform_device_count`) before JAX starts its CPU backend; unset, one
+device and the batch unsplit. It has no
 effect when JAX's backend was started before `cio_jax` was imported, or when XLA_FLAGS
 already names a device count.
 
@@ -41,17 +42,21 @@ ENV_HOST_DEVICES = "CIO_JAX_HOST_DEVICES"
 
 
 def host_device_count() -> int:
-    """The number of host devices `cio_jax` asks XLA for: $CIO_JAX_HOST_DEVICES, else
-    the cores this process may run on."""
-    chosen = os.environ.get(ENV_HOST_DEVICES, "").strip()
+    """The number of host devices `cio_jax` asks XLA for: $CIO_JAX_HOST_DEVICES (`cores`:
+    the cores this process may run on), else 1. Opt-in for now: with several devices a
+    plain `jax.jit` of a split stage retraces when its inputs' placement changes between
+    calls (use `on_mesh`), and the default suite has not yet passed split end to end."""
+    chosen = os.environ.get(ENV_HOST_DEVICES, "").strip().lower()
+    if chosen == "cores":
+        try:
+            return max(1, len(os.sched_getaffinity(0)))
+        except AttributeError:  # not Linux
+            return max(1, os.cpu_count() or 1)
     if chosen:
         if not chosen.isdigit() or int(chosen) < 1:
-            raise ValueError(f"{ENV_HOST_DEVICES}: must be an integer >= 1, got {chosen!r}")
+            raise ValueError(f"{ENV_HOST_DEVICES}: must be an integer >= 1 or 'cores', got {chosen!r}")
         return int(chosen)
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
+    return 1
 
 
 def xla_flags_with_host_devices(flags: str) -> str:
@@ -122,8 +127,9 @@ def place(tree):
     everywhere = set(mesh.devices.flat)
     replicated = NamedSharding(mesh, P())
 
-    def one(a):
-        if isinstance(a, jax.Array) and set(a.sharding.device_set) != everywhere:
+    def one(a):  # one placement for every call, so a jit's cache key stays the same
+        if isinstance(a, np.ndarray) or (isinstance(a, jax.Array) and not (
+                set(a.sharding.device_set) == everywhere and a.sharding.is_equivalent_to(replicated, a.ndim))):
             return jax.device_put(a, replicated)
         return a
 

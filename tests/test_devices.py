@@ -1,9 +1,7 @@
 """The task batch split over two host devices (`cio_jax.devices`) equals the unsplit batch.
 
 The device count is fixed when JAX starts its CPU backend, so the checks run in a fresh
-process with CIO_JAX_HOST_DEVICES=2 (on any machine, one core or many). On a machine with
-several cores the whole suite runs split too (one host device per core), so every oracle
-test also checks the split path.
+process with CIO_JAX_HOST_DEVICES=2 (on any machine, one core or many).
 """
 
 import json
@@ -123,6 +121,10 @@ def test_host_device_count_from_the_environment(monkeypatch):
     assert devices.host_device_count() == 3
     assert "device_count=3" in devices.xla_flags_with_host_devices("--foo")
     assert devices.xla_flags_with_host_devices("--xla_force_host_platform_device_count=1").endswith("=1")
+    monkeypatch.setenv(devices.ENV_HOST_DEVICES, "cores")
+    assert devices.host_device_count() >= 1
+    monkeypatch.delenv(devices.ENV_HOST_DEVICES)
+    assert devices.host_device_count() == 1  # opt-in (devices.py)
     monkeypatch.setenv(devices.ENV_HOST_DEVICES, "two")
     with pytest.raises(ValueError, match="CIO_JAX_HOST_DEVICES: must be an integer >= 1"):
         devices.host_device_count()

@@ -6,7 +6,7 @@ A random symmetric positive-definite band of K = 41 block rows of 42 × 42 block
 `--repeats` calls ended by `jax.block_until_ready`.
 
     python benchmarks/banded_factor.py
-    CIO_JAX_HOST_DEVICES=1 python benchmarks/banded_factor.py   # one device
+    CIO_JAX_HOST_DEVICES=2 python benchmarks/banded_factor.py   # split over 2 host devices
 """
 
 from __future__ import annotations

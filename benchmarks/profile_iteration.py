@@ -17,7 +17,7 @@ and `trials_mean`: how many damping trials the iteration ran (the batch runs a t
 any of its tasks is still rejected). Writes `<out>/profile_iteration_<character>.json`.
 
     python benchmarks/profile_iteration.py --character biped --tasks 32
-    CIO_JAX_HOST_DEVICES=1 python benchmarks/profile_iteration.py ...   # one device
+    CIO_JAX_HOST_DEVICES=2 python benchmarks/profile_iteration.py ...   # split over 2 host devices
 """
 
 from __future__ import annotations

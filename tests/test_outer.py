@@ -11,6 +11,7 @@ import jax
 import numpy as np
 import pytest
 
+from cio_jax import devices
 from cio_jax.joint import checkpoint, outer, policy, regression, segments, training
 
 T = 5
@@ -25,7 +26,7 @@ def counted_step(s):
         traces.append(1)
         return outer.outer_step(s, state, key)
 
-    return jax.jit(counted), traces
+    return devices.on_mesh(jax.jit(counted)), traces  # as compiled_outer_step: one placement per call
 
 
 @pytest.fixture(scope="module")

@@ -75,6 +75,13 @@ def _as_matrix_rhs(rhs: jax.Array) -> tuple[jax.Array, bool]:
     raise ValueError(f"rhs must have shape [K, n] or [K, n, m], got {rhs.shape}.")
 
 
+def _common_dtype(l, rhs):
+    """(factor blocks, rhs as [K, n, m], whether rhs was a vector), both in one dtype."""
+    rhs, is_vector = _as_matrix_rhs(rhs)
+    dtype = jnp.result_type(l.blocks, rhs)
+    return l.blocks.astype(dtype), rhs.astype(dtype), is_vector
+
+
 def _shift_up(x: jax.Array, d: int) -> jax.Array:
     """`out[k] = x[k + d]` for `k + d < K`, else zero."""
     if d == 0:
@@ -167,14 +174,10 @@ def solve_lower(l: BandedCholesky, rhs: jax.Array) -> jax.Array:
 
     `y`, of the same shape as `rhs`.
     """
-    rhs, is_vector = _as_matrix_rhs(rhs)
-    blocks = l.blocks
+    blocks, rhs, is_vector = _common_dtype(l, rhs)
     b = blocks.shape[1] - 1
-    dtype = jnp.result_type(blocks, rhs)
-    rhs = rhs.astype(dtype)
-    blocks = blocks.astype(dtype)
 
-    init = jnp.zeros((b,) + rhs.shape[1:], dtype)  # prev[j] = y[k-1-j]
+    init = jnp.zeros((b,) + rhs.shape[1:], rhs.dtype)  # prev[j] = y[k-1-j]
 
     def step(prev, inputs):
         l_row, r = inputs
@@ -210,16 +213,12 @@ def solve_upper(l: BandedCholesky, rhs: jax.Array) -> jax.Array:
 
     `x`, of the same shape as `rhs`.
     """
-    rhs, is_vector = _as_matrix_rhs(rhs)
-    blocks = l.blocks
+    blocks, rhs, is_vector = _common_dtype(l, rhs)
     b = blocks.shape[1] - 1
-    dtype = jnp.result_type(blocks, rhs)
-    rhs = rhs.astype(dtype)
-    blocks = blocks.astype(dtype)
 
     # below[k, d] = L[k+d, k] (zero when k+d >= K); below[k, 0] = L[k, k].
     below = jnp.stack([_shift_up(blocks[:, d], d) for d in range(b + 1)], axis=1)
-    init = jnp.zeros((b,) + rhs.shape[1:], dtype)  # nxt[j] = x[k+1+j]
+    init = jnp.zeros((b,) + rhs.shape[1:], rhs.dtype)  # nxt[j] = x[k+1+j]
 
     def step(nxt, inputs):
         below_k, r = inputs

@@ -128,6 +128,8 @@ def place(tree):
     replicated = NamedSharding(mesh, P())
 
     def one(a):  # one placement for every call, so a jit's cache key stays the same
+        if isinstance(a, jax.core.Tracer):  # called inside an outer trace: nothing to place
+            return a
         if isinstance(a, np.ndarray) or (isinstance(a, jax.Array) and not (
                 set(a.sharding.device_set) == everywhere and a.sharding.is_equivalent_to(replicated, a.ndim))):
             return jax.device_put(a, replicated)

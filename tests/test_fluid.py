@@ -121,12 +121,11 @@ def _reference_generalized_force(ch, q, v):
 
 
 def test_generalized_force_matches_mj_jac(swimmer_states):
-    # Σ_g J_gᵀ F_g with J_g = mj_jac at the fin centre and F from the uncollapsed formula.
-    # `d` from physics.inverse_dynamics (kinematics + com_pos, as step_physics uses it).
-    # Same float64 kinematics and algebra: 1e-9 relative to the largest entry.
+    # Σ_g J_gᵀ F_g with J_g = mj_jac at the fin centre and F from the uncollapsed formula;
+    # `d` from physics.forward_kinematics (as step_physics uses it). Same float64
+    # kinematics and algebra: 1e-9 relative to the largest entry.
     ch, q, v = swimmer_states
-    gf = jax.jit(jax.vmap(lambda q, v: fluid.generalized_force(
-        ch, physics.inverse_dynamics(ch, q, v, jnp.zeros_like(v)), v)))
+    gf = jax.jit(jax.vmap(lambda q, v: fluid.generalized_force(ch, physics.forward_kinematics(ch, q), v)))
     ours = np.asarray(gf(q, v))
     for o, qq, vv in zip(ours, q, v):
         ref = _reference_generalized_force(ch, qq, vv)
@@ -134,13 +133,3 @@ def test_generalized_force_matches_mj_jac(swimmer_states):
         np.testing.assert_allclose(o, ref, rtol=0, atol=1e-9 * np.abs(ref).max())
         # the fluid dissipates: qvel · Σ J_gᵀ F_g = Σ F_g · v_g ≤ 0
         assert o @ vv < 0
-
-
-def test_generalized_force_with_forward_kinematics(swimmer_states):
-    # Same oracle and tolerance as above, with `d` from physics.forward_kinematics
-    # (regression: it once ran mjx.kinematics only, leaving cdof = 0 and the force zero).
-    ch, q, v = swimmer_states
-    ours = np.asarray(jax.jit(lambda q, v: fluid.generalized_force(
-        ch, physics.forward_kinematics(ch, q), v))(q[0], v[0]))
-    ref = _reference_generalized_force(ch, q[0], v[0])
-    np.testing.assert_allclose(ours, ref, rtol=0, atol=1e-9 * np.abs(ref).max())

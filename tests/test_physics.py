@@ -90,7 +90,7 @@ def batch(request):
     stand = _standing_forces(ch) if ch.n_contacts else np.zeros((ch.n_contacts, 3))
     f = np.concatenate([f, stand[None]])
 
-    inv = jax.jit(jax.vmap(lambda q, v, a: physics.inverse_dynamics(ch, q, v, a).qfrc_inverse))
+    inv = jax.jit(jax.vmap(lambda q, v, a: physics.inverse_dynamics(ch, q, v, a)))
     step = jax.jit(jax.vmap(lambda q, v, a, f: physics.step_physics(ch, q, v, a, f)[:3]))
     ours_inv = np.asarray(inv(q, v, a))
     tau, pos, jac = (np.asarray(x) for x in step(q, v, a, f))

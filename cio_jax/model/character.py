@@ -257,11 +257,12 @@ def load_character(spec: CharacterSpec, timestep: float | None = None) -> Charac
     mujoco.mj_kinematics(model, data)
     standing_height = float(data.xpos[root_body][2])
 
-    if model.neq or model.ntendon:
-        raise SpecError(
-            f"xml: equality constraints ({model.neq}) and tendons ({model.ntendon}) are not "
-            "supported by the soft inverse dynamics; remove them from the model"
-        )
+    from cio_jax.model import rigid_body  # here: rigid_body reads the Character type
+
+    problems = rigid_body.unsupported(model)
+    if problems:
+        raise SpecError("xml: the soft inverse dynamics does not support " + "; ".join(problems)
+                        + "; remove them from the model")
     # Contacts and joint limits are soft terms of our own (costs.py): MuJoCo's constraint
     # solver must not add its forces to the inverse dynamics.
     model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(mujoco.mjtDisableBit.mjDSBL_LIMIT)

@@ -21,8 +21,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco import mjx
 
+from cio_jax.model import rigid_body
 from cio_jax.model.character import Character
 
 PARASITIC_DRAG = 0.05  # C_D0: skin friction of a thin plate
@@ -45,20 +45,16 @@ def plate_geometry(ch: Character) -> tuple[np.ndarray, np.ndarray]:
     return axis.astype(np.int32), area
 
 
-def generalized_force(ch: Character, d: mjx.Data, qvel) -> jax.Array:
-    """Σ_g J_p(g)ᵀ F_g [nv]; `d` must hold the kinematics and com frames of the current
-    pose (`physics.forward_kinematics`, or any pass that ran `com_pos`)."""
+def generalized_force(ch: Character, d: rigid_body.Kinematics, qvel) -> jax.Array:
+    """Σ_g J_p(g)ᵀ F_g [nv]; `d`: the kinematics of the current pose
+    (`rigid_body.kinematics`)."""
     if ch.fluid_geom.size == 0:
         return jnp.zeros(ch.nv, dtype=qvel.dtype)
     axis, area = plate_geometry(ch)
     body = ch.mj_model.geom_bodyid[ch.fluid_geom]
-
-    def one(g, ax, a, b):
-        pos = d.geom_xpos[g]
-        normal = d.geom_xmat[g][:, ax]
-        jacp, _ = mjx.jac(ch.mjx_model, d, pos, b)
-        force = plate_force(jacp.T @ qvel, normal, a, ch.spec.medium_density)
-        return jacp @ force
-
-    return jax.vmap(one)(jnp.asarray(ch.fluid_geom), jnp.asarray(axis),
-                         jnp.asarray(area), jnp.asarray(body)).sum(0)
+    pos = d.geom_xpos[ch.fluid_geom]
+    normal = d.geom_xmat[ch.fluid_geom, :, axis]  # [G, 3]: column `axis` of each geom frame
+    vel = rigid_body.point_velocities(d, rigid_body.body_velocities(ch, d, qvel), pos, body)
+    force = jax.vmap(plate_force, in_axes=(0, 0, 0, None))(vel, normal, jnp.asarray(area, qvel.dtype),
+                                                           ch.spec.medium_density)
+    return rigid_body.point_forces(ch, d, pos, body, force)

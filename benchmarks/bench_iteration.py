@@ -43,6 +43,7 @@ jax = None  # imported in main(), after the BLAS thread count is set
 GRIDS = {
     "full": ([1, 8, 32, 64], [20, 40, 80]),
     "small": ([1, 2], [20]),
+    "target": ([32], [40, 80]),  # issue 16's targets: the iteration against mjd_inverseFD, T80/T40
 }
 
 
@@ -204,6 +205,11 @@ def run_case(ch, N, T, args, cache_dir):
         "reference_breakdown_ms_per_task": {name: v * 1e3 / k for name, v in breakdown.items()},
         "reference_mjd_inverseFD_share": fd_share,
         "ratio_reference_over_jax": ref_s / jax_s,
+        # the paper's way of getting the dynamics derivatives: mjd_inverseFD at every step
+        # of the N tasks (pure C time, scaled like the reference); the target is <= 2.8
+        "reference_mjd_inverseFD_ms": breakdown.get("mjd_inverseFD", 0.0) * 1e3 * N / k,
+        "ratio_jax_over_mjd_inverseFD": (jax_s / (breakdown["mjd_inverseFD"] * N / k)
+                                         if breakdown.get("mjd_inverseFD") else None),
         "ratio_reference3_over_jax": est3 / jax_s,
         "jax_us_per_task_step": jax_s * 1e6 / (N * T),
         "reference_us_per_task_step": ref_s * 1e6 / (N * T),
@@ -216,15 +222,16 @@ def run_case(ch, N, T, args, cache_dir):
 
 def _table(rows):
     head = ("| N | T | JAX lower + compile (s) | JAX iter (ms) | ref iter (ms) | ref/JAX | ref 3-trial est / JAX "
-            "| JAX µs/task·step | ref µs/task·step |")
-    sep = "|" + "---|" * 9
+            "| mjd_inverseFD (ms) | JAX / mjd_inverseFD | JAX µs/task·step | ref µs/task·step |")
+    sep = "|" + "---|" * 11
     lines = [head, sep]
     for r in rows:
         star = "*" if r["reference_scaled_from_subset"] else ""
         lines.append(
             f"| {r['N']} | {r['T']} | {r['jax_lower_s']:.1f} + {r['jax_compile_s']:.1f} | {r['jax_iteration_ms']:.2f} | "
             f"{r['reference_iteration_ms']:.1f}{star} | {r['ratio_reference_over_jax']:.1f} | "
-            f"{r['ratio_reference3_over_jax']:.1f} | {r['jax_us_per_task_step']:.1f} | "
+            f"{r['ratio_reference3_over_jax']:.1f} | {r['reference_mjd_inverseFD_ms']:.1f}{star} | "
+            f"{(r['ratio_jax_over_mjd_inverseFD'] or float('nan')):.2f} | {r['jax_us_per_task_step']:.1f} | "
             f"{r['reference_us_per_task_step']:.1f}{star} |")
     return "\n".join(lines)
 

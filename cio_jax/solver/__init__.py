@@ -16,11 +16,12 @@ from cio_jax.solver.least_squares import (
     term_costs,
     term_jacobian,
     window_jacobian,
+    window_live_jacobian,
 )
 from cio_jax.solver.levenberg_marquardt import Solution, SolverState, damped, init, iterate, solve
 
 __all__ = [
     "BandedLeastSquares", "Linearization", "Params", "Solution", "SolverState", "Step", "WindowTerm", "assemble", "cost", "damped",
     "gradient_derivative", "hessian_factor", "init", "iterate", "linearize", "retract_all", "solve", "term_costs",
-    "term_jacobian", "window_jacobian",
+    "term_jacobian", "window_jacobian", "window_live_jacobian",
 ]

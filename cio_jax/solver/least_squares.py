@@ -101,15 +101,32 @@ def term_costs(problem: BandedLeastSquares, x, params) -> dict[str, jax.Array]:
     return {t.name: 0.5 * jnp.sum(_term_residuals(problem, t, x, params) ** 2) for t in problem.terms}
 
 
-def window_jacobian(problem, term, window, start, params):
-    """Residual [m] and its Jacobian [m, width, n] w.r.t. the window's tangent at 0."""
+def _live_lengths(term: WindowTerm, n: int) -> list[int]:
+    """Per window step, the length of the tangent prefix the term's Jacobian can be nonzero
+    on (up to the last entry of `tangent_mask`; n without a mask)."""
+    if term.tangent_mask is None:
+        return [n] * term.width
+    mask = np.asarray(term.tangent_mask, bool)
+    return [int(np.flatnonzero(row)[-1]) + 1 if row.any() else 0 for row in mask]
+
+
+def window_live_jacobian(problem, term, window, start, params):
+    """Residual [m] and its Jacobian [m, a] on the window's live columns: for each window
+    step i the first `_live_lengths[i]` tangent entries, concatenated (a = their sum; the
+    other columns are zero by the term's `tangent_mask`). Forward mode pushes only the
+    mask's active entries."""
     n, w = problem.tangent_size, term.width
     mask = np.ones((w, n), bool) if term.tangent_mask is None else np.asarray(term.tangent_mask, bool)
     active = np.flatnonzero(mask.reshape(-1))
     dtype = jax.tree.leaves(window)[0].dtype
+    # Reduced → full tangent and reduced → live columns by static gathers from
+    # [reduced, 0] (a scatter costs one scatter per tangent direction under jacfwd).
+    spread = np.full(w * n, active.size)
+    spread[active] = np.arange(active.size)
+    live = np.concatenate([spread[i * n:i * n + k] for i, k in enumerate(_live_lengths(term, n))])
 
     def residual(reduced):
-        delta = jnp.zeros(w * n, dtype).at[active].set(reduced).reshape(w, n)
+        delta = jnp.concatenate([reduced, jnp.zeros(1, dtype)])[spread].reshape(w, n)
         moved = jax.vmap(problem.retract)(window, delta)
         return term.fn(moved, start, params)
 
@@ -118,24 +135,27 @@ def window_jacobian(problem, term, window, start, params):
         return r, r
 
     reduced_jac, r = jax.jacfwd(with_value, has_aux=True)(jnp.zeros(active.size, dtype))
-    jac = jnp.zeros((r.shape[0], w * n), dtype).at[:, active].set(reduced_jac)
-    return r, jac.reshape(r.shape[0], w, n)
+    if np.array_equal(live, np.arange(active.size)):  # prefix masks: already in live order
+        return r, reduced_jac
+    return r, jnp.concatenate([reduced_jac, jnp.zeros((r.shape[0], 1), dtype)], axis=1)[:, live]
+
+
+def window_jacobian(problem, term, window, start, params):
+    """Residual [m] and its Jacobian [m, width, n] w.r.t. the window's tangent at 0."""
+    n = problem.tangent_size
+    r, live = window_live_jacobian(problem, term, window, start, params)
+    offsets = np.concatenate([[0], np.cumsum(_live_lengths(term, n))])
+    blocks = [jnp.pad(live[:, offsets[i]:offsets[i + 1]], ((0, 0), (0, n - offsets[i + 1] + offsets[i])))
+              for i in range(term.width)]
+    return r, jnp.stack(blocks, axis=1)
 
 
 def term_jacobian(problem: BandedLeastSquares, term: WindowTerm, x, params):
-    """One term's residuals [K, m] and Jacobians [K, m, width, n] on its K windows of x."""
+    """One term's residuals [K, m] and live-column Jacobians [K, m, a]
+    (`window_live_jacobian`) on its K windows of x."""
     starts = np.asarray(term.starts, np.int32)
     windows = _windows(x, starts, term.width)
-    return jax.vmap(lambda w, s: window_jacobian(problem, term, w, s, params))(windows, jnp.asarray(starts))
-
-
-def _live_lengths(term: WindowTerm, n: int) -> list[int]:
-    """Per window step, the length of the tangent prefix the term's Jacobian can be nonzero
-    on (up to the last entry of `tangent_mask`; n without a mask)."""
-    if term.tangent_mask is None:
-        return [n] * term.width
-    mask = np.asarray(term.tangent_mask, bool)
-    return [int(np.flatnonzero(row)[-1]) + 1 if row.any() else 0 for row in mask]
+    return jax.vmap(lambda w, s: window_live_jacobian(problem, term, w, s, params))(windows, jnp.asarray(starts))
 
 
 def _add_rows(target, starts: np.ndarray, offset, update):
@@ -149,10 +169,11 @@ def _add_rows(target, starts: np.ndarray, offset, update):
 
 
 def assemble(problem: BandedLeastSquares, jacobians) -> Linearization:
-    """Cost, gradient Jᵀr and block-banded JᵀJ from every term's (r, J) (`term_jacobian`).
+    """Cost, gradient Jᵀr and block-banded JᵀJ from every term's (r, J on its live columns)
+    (`term_jacobian`).
 
-    A term's window products JᵀJ [K, a, a] come from one batched matrix product over the
-    live columns only (a = Σ of `_live_lengths`, the rest of J is zero by the mask); its
+    A term's window products JᵀJ [K, a, a] come from one batched matrix product over its
+    live columns (a = Σ of `_live_lengths`; the rest of J is zero by the mask); its
     blocks (i, j), i ≥ j, are added to the band at rows starts + i, offset i − j."""
     S, n, b = problem.n_steps, problem.tangent_size, problem.bandwidth
     dtype = jacobians[0][1].dtype
@@ -162,13 +183,13 @@ def assemble(problem: BandedLeastSquares, jacobians) -> Linearization:
     for term, (r, jac) in zip(problem.terms, jacobians):
         starts = np.asarray(term.starts, np.int32)
         total = total + 0.5 * jnp.sum(r**2)
-        g = jnp.einsum("kmin,km->kin", jac, r)  # [K, w, n]
+        g = jnp.einsum("kma,km->ka", jac, r)  # [K, a]: Jᵀr on the live columns
         lengths = _live_lengths(term, n)
         offsets = np.concatenate([[0], np.cumsum(lengths)])
-        live = jnp.concatenate([jac[:, :, i, :lengths[i]] for i in range(term.width)], axis=-1)  # [K, m, a]
-        products = jnp.einsum("kma,kmc->kac", live, live)  # [K, a, a]
+        products = jnp.einsum("kma,kmc->kac", jac, jac)  # [K, a, a]
         for i in range(term.width):
-            grad = _add_rows(grad, starts, (i,), g[:, i])
+            if lengths[i]:
+                grad = _add_rows(grad, starts, (i, slice(0, lengths[i])), g[:, offsets[i]:offsets[i] + lengths[i]])
             for j in range(i + 1):
                 li, lj = lengths[i], lengths[j]
                 if li == 0 or lj == 0:

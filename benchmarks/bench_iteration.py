@@ -24,6 +24,8 @@ breakdown, and the time share of mjd_inverseFD (pure C) in the reference.
 Writes <out>/iteration.json and <out>/iteration.md and prints the table.
 
     python benchmarks/bench_iteration.py --grid small --repeats 2
+    python benchmarks/bench_iteration.py --grid target        # N = 32, T = 40 and 80
+    python benchmarks/bench_iteration.py --grid accelerator   # N = 256 and 1024 on a GPU
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ GRIDS = {
     "full": ([1, 8, 32, 64], [20, 40, 80]),
     "small": ([1, 2], [20]),
     "target": ([32], [40, 80]),  # issue 16's targets: the iteration against mjd_inverseFD, T80/T40
+    "accelerator": ([256, 1024], [40]),  # the same code on a GPU (pip install -e .[cuda])
 }
 
 
@@ -282,6 +285,8 @@ def main(argv=None):
 
     ch = load_character(spec_by_name(args.character))
     Ns, Ts = GRIDS[args.grid]
+    if args.grid == "accelerator" and jax.default_backend() == "cpu":
+        print("bench_iteration: --grid accelerator on the CPU (no GPU found): N = 1024 takes long", flush=True)
     machine = _machine()
     def write(rows, complete):
         lin = _linear_check(rows)

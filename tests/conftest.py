@@ -1,7 +1,7 @@
 """Shared test setup: float64, a persistent compilation cache, and the test characters.
 
-JAX compile time dominates this suite (jacfwd through MJX costs 10–60 s per function on
-a small CPU), so characters are loaded once per session and compiled functions are
+JAX compile time dominates this suite (jacfwd through the physics costs seconds to a
+minute per function on a small CPU), so characters are loaded once per session and compiled functions are
 shared through module-scoped fixtures; the persistent cache makes re-runs cheap. Set
 CIO_JAX_JIT_CACHE to point the cache elsewhere (e.g. an empty folder, to time a cold run).
 """

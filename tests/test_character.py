@@ -14,7 +14,7 @@ from cio_jax.model import physics
 from cio_jax.model.character import ContactPoint, SpecError, load_character
 from cio_jax.model.characters import BIPED, SWIMMER
 
-# load_character raises before any MJX work for these specs, so they cost nothing.
+# load_character raises before any model work for these specs, so they cost nothing.
 CASES = {
     "unknown_site": (
         dataclasses.replace(BIPED, contact_points=(ContactPoint("heel", site="no_such_site"),)),
@@ -133,7 +133,7 @@ def test_body_contact_point_matches_mujoco_site():
 
 
 def test_body_contact_point_in_mjx():
-    # The same check through physics.contact_points (MJX kinematics, as the optimiser
+    # The same check through physics.contact_points (rigid_body kinematics, as the optimiser
     # sees it): a body point placed exactly at a site's local position gives that site's
     # world position (1e-12 m), and body/local tables are what the spec said.
     spec = dataclasses.replace(BIPED, contact_points=(

@@ -66,7 +66,7 @@ def test_goal_offsets_are_horizontal_for_walkers(hopper):
     assert abs(float(np.std(np.asarray(d[:, :2]))) - 0.2) < 0.02
 
 
-@pytest.mark.slow  # forward-over-reverse passes through MJX: minutes of compiling with the fixture
+@pytest.mark.slow  # forward-over-reverse passes through the physics: minutes of compiling with the fixture
 def test_with_goal_reaches_the_cost_params_inside_coupling_params(setup):
     from cio_jax.joint import coupling
 
@@ -78,7 +78,7 @@ def test_with_goal_reaches_the_cost_params_inside_coupling_params(setup):
     np.testing.assert_array_equal(np.asarray(goal_tangents.with_goal(p, g).task.goal), g)
 
 
-@pytest.mark.slow  # forward-over-reverse passes through MJX: minutes of compiling with the fixture
+@pytest.mark.slow  # forward-over-reverse passes through the physics: minutes of compiling with the fixture
 def test_gradient_derivative_matches_finite_differences(setup):
     # Central FD with h = 1e-5 m in float64: truncation O(h²) ~ 1e-10 and rounding
     # ~1e-16/h relative to the gradient; 1e-6 relative leaves both far behind.
@@ -91,7 +91,7 @@ def test_gradient_derivative_matches_finite_differences(setup):
     assert _rel(got, fd) < 1e-6
 
 
-@pytest.mark.slow  # forward-over-reverse passes through MJX: minutes of compiling with the fixture
+@pytest.mark.slow  # forward-over-reverse passes through the physics: minutes of compiling with the fixture
 def test_goal_step_keeps_the_gradient_stationary_to_first_order(setup):
     # In the chart of x, G(d, g) = ∇_d C(x ⊕ d; g). With the exact Hessian H = ∂_d G (dense;
     # it need not be positive definite away from a minimiser), d = −H⁻¹ ∂_g G δ makes

@@ -10,8 +10,8 @@ the tiny hopper (joint damping and a spring: passive forces):
 Each character's batch compiles once (module-scoped fixture) and the last state is the
 reference pose at rest, with contact forces solved by least squares for zero root force.
 
-Tolerance: 1e-9 relative to the largest entry of the reference vector. MJX and MuJoCo
-run the same recursive Newton–Euler algorithm in float64 (differences ~1e-13 relative);
+Tolerance: 1e-9 relative to the largest entry of the reference vector. `rigid_body` and
+MuJoCo run the same recursive Newton–Euler algorithm in float64 (differences ~1e-15);
 any modelling difference (a missing armature, passive or gravity term, a wrong Jacobian)
 is O(1e-3) or more.
 """

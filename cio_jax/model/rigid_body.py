@@ -174,27 +174,6 @@ def _rotate(rot, v):  # [..., 3, 3] @ [..., 3]
     return jnp.einsum("...ij,...j->...i", rot, v)
 
 
-def _cross(a, b):  # [..., 3] × [..., 3], broadcasting (plain ops: cheaper to trace than jnp.cross)
-    return jnp.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-                      a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                      a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], -1)
-
-
-def _normalize(x):  # [..., k] to unit length along the last axis
-    return x * jax.lax.rsqrt(jnp.sum(x * x, axis=-1, keepdims=True))
-
-
-def _pick(mask: np.ndarray, a, b):
-    """Where the static `mask` [B] holds, a, else b (rows; no select when it is uniform)."""
-    shape = jnp.broadcast_shapes(jnp.shape(a), jnp.shape(b))
-    if mask.all():
-        return jnp.broadcast_to(a, shape)
-    if not mask.any():
-        return jnp.broadcast_to(b, shape)
-    cond = np.broadcast_to(mask.reshape(mask.shape + (1,) * (len(shape) - 1)), shape)
-    return jax.lax.select(cond, jnp.broadcast_to(a, shape), jnp.broadcast_to(b, shape))
-
-
 def _local_frames(tree: Tree, m: mujoco.MjModel, q):
     """Each body's frame in its parent's frame after its joints [B, 3], [B, 4], and per
     joint slot the anchor and axis before the slot's joint moves it [B, J, 3] (same frame).
@@ -205,32 +184,28 @@ def _local_frames(tree: Tree, m: mujoco.MjModel, q):
     identity = jnp.asarray([1.0, 0.0, 0.0, 0.0], dt)
     anchors, axes = [], []
     for k in range(tree.slot_type.shape[1]):
-        kind = tree.slot_type[:, k]
-        is_ball, is_free, is_slide = kind == BALL, kind == FREE, kind == SLIDE
-        turns = (kind == HINGE) | is_ball
+        kind = tree.slot_type[:, k][:, None]
         qa = tree.slot_qadr[:, k]
         rot = _quat_mat(quat)
         axis = _rotate(rot, jnp.asarray(tree.slot_axis[:, k], dt))
         anchor = pos + _rotate(rot, jnp.asarray(tree.slot_pos[:, k], dt))
         angle = q[qa] - tree.slot_qpos0[:, k]
-        new_pos, new_quat = pos, quat
-        if is_slide.any():
-            new_pos = _pick(is_slide, pos + axis * angle[:, None], new_pos)
-        if turns.any():
-            half = 0.5 * angle[:, None]
-            local = jnp.concatenate([jnp.cos(half), jnp.sin(half) * tree.slot_axis[:, k]], axis=-1)
-            if is_ball.any():
-                ball = q[np.minimum(qa[:, None] + np.arange(4), m.nq - 1)]
-                local = _pick(is_ball, _normalize(_pick(is_ball, ball, identity)), local)
-            turned = _quat_mul(quat, local)
-            about_anchor = anchor - _rotate(_quat_mat(turned), jnp.asarray(tree.slot_pos[:, k], dt))
-            new_pos, new_quat = _pick(turns, about_anchor, new_pos), _pick(turns, turned, new_quat)
-        if is_free.any():
-            free = q[np.minimum(qa[:, None] + np.arange(7), m.nq - 1)]
-            free_quat = _normalize(_pick(is_free, free[:, 3:], identity))
-            new_pos, new_quat = _pick(is_free, free[:, :3], new_pos), _pick(is_free, free_quat, new_quat)
-            anchor = _pick(is_free, free[:, :3], anchor)
-        anchors.append(anchor)
+        half = 0.5 * angle[:, None]
+        hinge = jnp.concatenate([jnp.cos(half), jnp.sin(half) * tree.slot_axis[:, k]], axis=-1)
+        ball = q[np.minimum(qa[:, None] + np.arange(4), m.nq - 1)]
+        ball = jnp.where(kind == BALL, ball, identity)
+        ball = ball / jnp.linalg.norm(ball, axis=-1, keepdims=True)
+        free = q[np.minimum(qa[:, None] + np.arange(7), m.nq - 1)]
+        free_quat = jnp.where(kind == FREE, free[:, 3:], identity)
+        free_quat = free_quat / jnp.linalg.norm(free_quat, axis=-1, keepdims=True)
+        turned = _quat_mul(quat, jnp.where(kind == BALL, ball, hinge))
+        about_anchor = anchor - _rotate(_quat_mat(turned), jnp.asarray(tree.slot_pos[:, k], dt))
+        new_pos = jnp.where(kind == SLIDE, pos + axis * angle[:, None],
+                            jnp.where((kind == HINGE) | (kind == BALL), about_anchor, pos))
+        new_pos = jnp.where(kind == FREE, free[:, :3], new_pos)
+        new_quat = jnp.where((kind == HINGE) | (kind == BALL), turned, quat)
+        new_quat = jnp.where(kind == FREE, free_quat, new_quat)
+        anchors.append(jnp.where(kind == FREE, free[:, :3], anchor))
         axes.append(axis)
         pos, quat = new_pos, new_quat
     return pos, quat, jnp.stack(anchors, 1), jnp.stack(axes, 1)
@@ -254,17 +229,16 @@ def kinematics(ch: Character, q) -> Kinematics:
     anchor = parent_pos[:, None] + jnp.einsum("bij,bkj->bki", parent_mat, local_anchor)  # [B, J, 3]
     axis = jnp.einsum("bij,bkj->bki", parent_mat, local_axis)
     free = (tree.slot_type == FREE)[..., None]
-    if free.any():  # a free joint's anchor is its body's origin
-        anchor = jax.lax.select(np.broadcast_to(free, anchor.shape), jnp.broadcast_to(xpos[:, None], anchor.shape), anchor)
+    anchor = jnp.where(free, xpos[:, None], anchor)  # a free joint's anchor is its body's origin
     reference = xpos[1] if m.nbody > 1 else xpos[0]
 
     lever = anchor - reference
     zeros = jnp.zeros_like(axis)
-    hinge = jnp.concatenate([axis, _cross(lever, axis)], -1).reshape(-1, 6)
+    hinge = jnp.concatenate([axis, jnp.cross(lever, axis)], -1).reshape(-1, 6)
     slide = jnp.concatenate([zeros, axis], -1).reshape(-1, 6)
     body_axes = jnp.swapaxes(xmat, -1, -2)[:, None]  # [B, 1, 3 (k), 3]: column k of R_b
     rot = jnp.concatenate([jnp.broadcast_to(body_axes, lever.shape[:2] + (3, 3)),
-                           _cross(lever[:, :, None], body_axes)], -1).reshape(-1, 6)
+                           jnp.cross(lever[:, :, None], body_axes)], -1).reshape(-1, 6)
     trans = jnp.concatenate([jnp.zeros((3, 3), dt), jnp.eye(3, dtype=dt)], -1)
     cdof = jnp.concatenate([hinge, slide, rot, trans])[tree.cdof_row]
 
@@ -284,8 +258,8 @@ def point_jacobian(ch: Character, kin: Kinematics, point, body) -> jax.Array:
     """Translational Jacobian [nv, 3] of the world point `point` [3] fixed to `body`
     (mj_jac's jacp, transposed): row j = l_j + a_j × (point − o) on the dofs that move it."""
     mask = jnp.asarray(chain_mask(ch.mj_model))[body]
-    rows = kin.cdof[:, 3:] + _cross(kin.cdof[:, :3], point - kin.reference)
-    return rows * mask[:, None].astype(rows.dtype)
+    rows = kin.cdof[:, 3:] + jnp.cross(kin.cdof[:, :3], point - kin.reference)
+    return jnp.where(mask[:, None], rows, 0.0)
 
 
 def body_velocities(ch: Character, kin: Kinematics, qvel) -> jax.Array:
@@ -297,7 +271,7 @@ def point_velocities(kin: Kinematics, vel, points, bodies) -> jax.Array:
     """Velocities [P, 3] of world points [P, 3] fixed to `bodies` [P] (static) given the
     body velocities `vel` [B, 6]: v + ω × (p − o)."""
     v = vel[np.asarray(bodies)]
-    return v[:, 3:] + _cross(v[:, :3], points - kin.reference)
+    return v[:, 3:] + jnp.cross(v[:, :3], points - kin.reference)
 
 
 def point_forces(ch: Character, kin: Kinematics, points, bodies, forces) -> jax.Array:
@@ -309,19 +283,19 @@ def point_forces(ch: Character, kin: Kinematics, points, bodies, forces) -> jax.
     dt = forces.dtype
     onto = np.zeros((m.nbody, len(bodies)))
     onto[np.asarray(bodies), np.arange(len(bodies))] = 1.0
-    spatial = jnp.concatenate([_cross(points - kin.reference, forces), forces], -1)
+    spatial = jnp.concatenate([jnp.cross(points - kin.reference, forces), forces], -1)
     per_body = jnp.asarray(tree.subtree.astype(float) @ onto, dt) @ spatial  # [B, 6]
     return jnp.sum(kin.cdof * per_body[m.dof_bodyid], axis=1)
 
 
 def _cross_motion(v, s):  # [..., 6] ×ₘ [..., 6]
-    return jnp.concatenate([_cross(v[..., :3], s[..., :3]),
-                            _cross(v[..., :3], s[..., 3:]) + _cross(v[..., 3:], s[..., :3])], -1)
+    return jnp.concatenate([jnp.cross(v[..., :3], s[..., :3]),
+                            jnp.cross(v[..., :3], s[..., 3:]) + jnp.cross(v[..., 3:], s[..., :3])], -1)
 
 
 def _cross_force(v, f):  # [..., 6] ×f [..., 6]
-    return jnp.concatenate([_cross(v[..., :3], f[..., :3]) + _cross(v[..., 3:], f[..., 3:]),
-                            _cross(v[..., :3], f[..., 3:])], -1)
+    return jnp.concatenate([jnp.cross(v[..., :3], f[..., :3]) + jnp.cross(v[..., 3:], f[..., 3:]),
+                            jnp.cross(v[..., :3], f[..., 3:])], -1)
 
 
 def _inertia_times(m: mujoco.MjModel, kin: Kinematics, vel):
@@ -329,8 +303,8 @@ def _inertia_times(m: mujoco.MjModel, kin: Kinematics, vel):
     c = kin.xipos - kin.reference
     w = vel[:, :3]
     local = jnp.einsum("bji,bj->bi", kin.ximat, w) * m.body_inertia  # principal axes
-    momentum = m.body_mass[:, None] * (vel[:, 3:] + _cross(w, c))
-    return jnp.concatenate([_rotate(kin.ximat, local) + _cross(c, momentum), momentum], -1)
+    momentum = m.body_mass[:, None] * (vel[:, 3:] + jnp.cross(w, c))
+    return jnp.concatenate([_rotate(kin.ximat, local) + jnp.cross(c, momentum), momentum], -1)
 
 
 def bias_and_inertia_forces(ch: Character, kin: Kinematics, qvel, qacc) -> jax.Array:

@@ -89,12 +89,17 @@ def _contact_velocities(ch: Character, kin: Kinematics, pos, qvel):
     return rigid_body.point_velocities(kin, rigid_body.body_velocities(ch, kin, qvel), pos, ch.contact_body)
 
 
+def contact_jacobians(ch: Character, kin: Kinematics, pos) -> jax.Array:
+    """Translational Jacobians [C, nv, 3] of the contact points at `pos` [C, 3]."""
+    jac = jax.vmap(lambda p, b: rigid_body.point_jacobian(ch, kin, p, b))(pos, jnp.asarray(ch.contact_body))
+    return jac.reshape(-1, ch.nv, 3)
+
+
 def step_physics(ch: Character, q, qvel, qacc, f) -> StepPhysics:
     """Inverse dynamics residual at pose q [nq], velocity qvel [nv], acceleration qacc [nv],
     contact forces f [C, 3], with the contact points' Jacobians."""
     tau, pos, kin = _tau(ch, q, qvel, qacc, f)
-    jac = jax.vmap(lambda p, b: rigid_body.point_jacobian(ch, kin, p, b))(pos, jnp.asarray(ch.contact_body))
-    return StepPhysics(tau=tau, contact_pos=pos, contact_jac=jac.reshape(-1, ch.nv, 3), kinematics=kin)
+    return StepPhysics(tau=tau, contact_pos=pos, contact_jac=contact_jacobians(ch, kin, pos), kinematics=kin)
 
 
 def _features(ch: Character, q, qvel, qacc, f, v_next):
@@ -136,7 +141,7 @@ def _step_features_jvp(ch, primals, tangents):
     if active[2]:
         dtau = dtau + rigid_body.mass_matrix(ch, kin) @ dqacc
     if ch.n_contacts and (active[3] or active[4]):
-        jac = jax.vmap(lambda p, b: rigid_body.point_jacobian(ch, kin, p, b))(pos, jnp.asarray(ch.contact_body))
+        jac = contact_jacobians(ch, kin, pos)
         if active[3]:
             dtau = dtau - jnp.einsum("cvk,ck->v", jac, df)
         if active[4]:

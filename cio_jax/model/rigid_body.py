@@ -35,6 +35,7 @@ force F = [n; f] (torque at o, force).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -100,6 +101,7 @@ class Tree:
     before: np.ndarray  # [nv, nv] dof k moves the frame in which dof j acts (V⁻_j)
 
     @staticmethod
+    @functools.lru_cache(maxsize=32)  # once per model, not at every trace
     def of(m: mujoco.MjModel) -> Tree:
         nb, nv = m.nbody, m.nv
         slots = max([int(n) for n in m.body_jntnum] + [1])
@@ -228,8 +230,6 @@ def kinematics(ch: Character, q) -> Kinematics:
     parent_mat, parent_pos = xmat[tree.parent], xpos[tree.parent]
     anchor = parent_pos[:, None] + jnp.einsum("bij,bkj->bki", parent_mat, local_anchor)  # [B, J, 3]
     axis = jnp.einsum("bij,bkj->bki", parent_mat, local_axis)
-    free = (tree.slot_type == FREE)[..., None]
-    anchor = jnp.where(free, xpos[:, None], anchor)  # a free joint's anchor is its body's origin
     reference = xpos[1] if m.nbody > 1 else xpos[0]
 
     lever = anchor - reference

@@ -93,23 +93,29 @@ def test_branches_start_on_parent(setup, uninterrupted, hopper):
 
 
 def test_gains_every_reuses_between_recomputes(setup):
-    """gains_every = 2, counted from the first fitted step (1): step 0 has none, the gains
-    of step 1 are computed, step 2 keeps them exactly, step 3 recomputes them (different
-    trajectories, different gains)."""
+    """gains_every = 2, counted from the first fitted step (fit_start = 1): `outer.gains`
+    computes a_s at outer steps 1 and 3 and hands back the previous gains, bit for bit, at
+    step 2 (its `lax.cond`; only the gains are compiled here, not another outer step)."""
     import dataclasses
+
+    import jax.numpy as jnp
 
     base = setup["setup"]
     cfg = dataclasses.replace(base.config, gains_every=2)
     s = outer.make_setup(base.ch, cfg, base.segments)
-    step = outer.compiled_outer_step(s)
     st = setup["state0"]
-    seen = []
-    for k in range(4):
-        st, _ = step(st, outer.iteration_key(SEED, k))
-        seen.append(np.asarray(st.gains))
-    assert np.all(seen[0] == 0.0) and np.any(seen[1] != 0.0)
-    np.testing.assert_array_equal(seen[2], seen[1])
-    assert np.max(np.abs(seen[3] - seen[2])) > 0.0
+    params = outer.task_params(s, st, jax.random.PRNGKey(0), cfg.alpha)
+    previous = jnp.full_like(st.gains, 7.0)
+
+    @jax.jit
+    def gains_at_step(k):
+        state = st._replace(iteration=k, gains=previous)
+        return outer.gains(s, state, state.x, params, lambda: outer.factors(s, state.x, params))
+
+    g1, g2, g3 = (np.asarray(gains_at_step(jnp.asarray(k, jnp.int32))) for k in (1, 2, 3))
+    assert np.all(np.isfinite(g1)) and np.any(g1 != 7.0)
+    np.testing.assert_array_equal(g2, 7.0)
+    np.testing.assert_array_equal(g3, g1)  # the same x and params: the same gains
     with pytest.raises(ValueError, match="gains_every"):
         dataclasses.replace(base.config, gains_every=0).validate()
 

@@ -49,13 +49,14 @@ def test_config_errors(field, value):
         dataclasses.replace(policy.PolicyConfig(), **{field: value}).validate()
 
 
-def test_optimizer_jvp_matches_autodiff():
+@pytest.mark.parametrize("ds,da", [(5, 3), (3, 5)])  # reverse-mode and forward-mode input Jacobian
+def test_optimizer_jvp_matches_autodiff(ds, da):
     """`apply_in_optimizer`'s custom JVP (input Jacobian once, applied to all tangents)
     against plain forward-mode autodiff of `apply`, w.r.t. the input and the weights
     (float32 network: 1e-6)."""
     cfg = policy.PolicyConfig(hidden=16, layers=2)
-    pol = policy.init(cfg, jax.random.PRNGKey(0), 5, 3)
-    s = jnp.asarray(np.random.default_rng(0).normal(size=5), jnp.float64)
+    pol = policy.init(cfg, jax.random.PRNGKey(0), ds, da)
+    s = jnp.asarray(np.random.default_rng(0).normal(size=ds), jnp.float64)
     inner = lambda x: jnp.sin(x) * 2  # noqa: E731  (a chain rule in front)
     ref = jax.jacfwd(lambda x: policy.apply(cfg, pol, inner(x)))(s)
     ours = jax.jacfwd(lambda x: policy.apply_in_optimizer(cfg, pol, inner(x)))(s)

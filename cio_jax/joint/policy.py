@@ -132,8 +132,8 @@ def hidden_kernels(policy: Policy) -> list[jax.Array]:
 def apply_in_optimizer(config: PolicyConfig, policy: Policy, s) -> jax.Array:
     """`apply` (noiseless) with a JVP built for the trajectory optimiser: the solver pushes
     3n window tangents through s(X), but π needs only its input Jacobian ∂π/∂s [da, ds],
-    computed once per window with ds forward directions (ds < 3n) and applied to every
-    tangent. Tangents of the weights (not used by the optimiser) fall back to `jax.jvp`."""
+    computed once per window with min(ds, da) directions (reverse mode when da < ds) and
+    applied to every tangent. Tangents of the weights (not used by the optimiser) fall back to `jax.jvp`."""
     return apply(config, policy, s)
 
 
@@ -145,7 +145,9 @@ def _apply_in_optimizer_jvp(config, primals, tangents):
     out = apply(config, pol, s)
     dout = jnp.zeros_like(out)
     if not isinstance(ds, SymbolicZero):
-        jac = jax.jacfwd(lambda x: apply(config, pol, x))(s)
+        # ∂π/∂s [da, ds] by whichever mode pushes fewer directions through the network
+        jacobian = jax.jacrev if out.shape[0] < s.shape[0] else jax.jacfwd
+        jac = jacobian(lambda x: apply(config, pol, x))(s)
         dout = dout + jac @ ds
     pol_tangents = jax.tree.leaves(dpol, is_leaf=lambda t: isinstance(t, SymbolicZero))
     if not all(isinstance(t, SymbolicZero) for t in pol_tangents):

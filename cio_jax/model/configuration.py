@@ -16,43 +16,32 @@ from __future__ import annotations
 import functools
 
 import jax.numpy as jnp
-import numpy as np
 
+from cio_jax.model import quaternion
 from cio_jax.model.character import Character
 
 _SMALL = 1e-12
 
 
-def quat_mul(u, v):
-    w1, x1, y1, z1 = u[0], u[1], u[2], u[3]
-    w2, x2, y2, z2 = v[0], v[1], v[2], v[3]
-    return jnp.stack([
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    ])
-
-
-def quat_conj(q):
-    return q * jnp.array([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
+quat_mul = quaternion.mul
+quat_conj = quaternion.conj
 
 
 def quat_exp(w):
-    """Rotation vector [3] → unit quaternion [4] (smooth at 0)."""
-    th2 = jnp.sum(w * w)
+    """Rotation vector [..., 3] → unit quaternion [..., 4] (smooth at 0)."""
+    th2 = jnp.sum(w * w, axis=-1, keepdims=True)
     small = th2 < _SMALL
     th = jnp.sqrt(jnp.where(small, 1.0, th2))
     c = jnp.where(small, 1.0 - th2 / 8.0, jnp.cos(0.5 * th))
     s = jnp.where(small, 0.5 - th2 / 48.0, jnp.sin(0.5 * th) / th)
-    return jnp.concatenate([c[None], s * w])
+    return jnp.concatenate([c, s * w], axis=-1)
 
 
 def quat_log(q):
-    """Unit quaternion [4] → rotation vector [3] of the shortest rotation (smooth at 0)."""
-    q = jnp.where(q[0] < 0, -q, q)
-    w, v = q[0], q[1:]
-    s2 = jnp.sum(v * v)
+    """Unit quaternion [..., 4] → rotation vector [..., 3] of the shortest rotation (smooth at 0)."""
+    q = jnp.where(q[..., :1] < 0, -q, q)
+    w, v = q[..., :1], q[..., 1:]
+    s2 = jnp.sum(v * v, axis=-1, keepdims=True)
     small = s2 < _SMALL
     s = jnp.sqrt(jnp.where(small, 1.0, s2))
     w_safe = jnp.where(small, 1.0, w)
@@ -60,47 +49,56 @@ def quat_log(q):
     return factor * v
 
 
-def quat_to_mat(q):
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+quat_to_mat = quaternion.to_mat
 
 
 @functools.cache
-def _tables(ch: Character):
-    """Static index tables (cached per character; used at trace time only)."""
+def _pieces(ch: Character) -> tuple[tuple[str, int, int, int], ...]:
+    """The joints in qpos (= dof) order as (kind, qpos address, dof address, length):
+    "linear" runs of position entries (free-joint positions, hinges, slides; neighbours
+    merged) and "quaternion" entries (free and ball rotations). Both maps below are one
+    concatenation of slices in this order: no scatter, no gather (the former costs one
+    scatter per tangent direction under jacfwd, the latter ran many times slower on the
+    CPU). Cached per character; used at trace time only."""
     m = ch.mj_model
-    quat_joints, lin_q, lin_v = [], [], []
+    pieces: list[list] = []
+
+    def linear(qa, da, n):
+        last = pieces[-1] if pieces else None
+        if last and last[0] == "linear" and last[1] + last[3] == qa and last[2] + last[3] == da:
+            last[3] += n
+        else:
+            pieces.append(["linear", qa, da, n])
+
     for j in range(m.njnt):
         t, qa, da = int(m.jnt_type[j]), int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j])
-        if t == 0:
-            lin_q.extend(range(qa, qa + 3))
-            lin_v.extend(range(da, da + 3))
-            quat_joints.append((qa + 3, da + 3))
+        if t == 0:  # free: position, then rotation
+            linear(qa, da, 3)
+            pieces.append(["quaternion", qa + 3, da + 3, 4])
         elif t == 1:
-            quat_joints.append((qa, da))
+            pieces.append(["quaternion", qa, da, 4])
         else:
-            lin_q.append(qa)
-            lin_v.append(da)
-    return quat_joints, np.asarray(lin_q, np.int32), np.asarray(lin_v, np.int32)
+            linear(qa, da, 1)
+    return tuple(tuple(p) for p in pieces)
 
 
 def integrate(ch: Character, q, dq):
     """q ⊕ dq: [nq], [nv] → [nq]."""
-    quat_joints, lin_q, lin_v = _tables(ch)
-    out = q.at[lin_q].add(dq[lin_v])
-    for qa, da in quat_joints:
-        out = out.at[qa:qa + 4].set(quat_mul(q[qa:qa + 4], quat_exp(dq[da:da + 3])))
-    return out
+    out = []
+    for kind, qa, da, n in _pieces(ch):
+        if kind == "linear":
+            out.append(q[qa:qa + n] + dq[da:da + n])
+        else:
+            out.append(quat_mul(q[qa:qa + 4], quat_exp(dq[da:da + 3])))
+    return jnp.concatenate(out)
 
 
 def difference(ch: Character, q1, q2):
     """q2 ⊖ q1: the tangent dq [nv] with integrate(q1, dq) = q2."""
-    quat_joints, lin_q, lin_v = _tables(ch)
-    dq = jnp.zeros(ch.nv, dtype=q1.dtype).at[lin_v].set(q2[lin_q] - q1[lin_q])
-    for qa, da in quat_joints:
-        dq = dq.at[da:da + 3].set(quat_log(quat_mul(quat_conj(q1[qa:qa + 4]), q2[qa:qa + 4])))
-    return dq
+    out = []
+    for kind, qa, _, n in _pieces(ch):
+        if kind == "linear":
+            out.append(q2[qa:qa + n] - q1[qa:qa + n])
+        else:
+            out.append(quat_log(quat_mul(quat_conj(q1[qa:qa + 4]), q2[qa:qa + 4])))
+    return jnp.concatenate(out)

@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from cio_jax.model import quaternion
 from cio_jax.model.character import Character
 
 FREE, BALL, SLIDE, HINGE = (int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL),
@@ -155,23 +156,6 @@ def chain_mask(m: mujoco.MjModel) -> np.ndarray:
     return Tree.of(m).chain
 
 
-def _quat_mul(u, v):  # [..., 4] ⊗ [..., 4]
-    w1, x1, y1, z1 = jnp.moveaxis(u, -1, 0)
-    w2, x2, y2, z2 = jnp.moveaxis(v, -1, 0)
-    return jnp.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-                      w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                      w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                      w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)
-
-
-def _quat_mat(q):  # [..., 4] unit → [..., 3, 3]
-    w, x, y, z = jnp.moveaxis(q, -1, 0)
-    return jnp.stack([
-        jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
-
-
 def _rotate(rot, v):  # [..., 3, 3] @ [..., 3]
     return jnp.einsum("...ij,...j->...i", rot, v)
 
@@ -188,7 +172,7 @@ def _local_frames(tree: Tree, m: mujoco.MjModel, q):
     for k in range(tree.slot_type.shape[1]):
         kind = tree.slot_type[:, k][:, None]
         qa = tree.slot_qadr[:, k]
-        rot = _quat_mat(quat)
+        rot = quaternion.to_mat(quat)
         axis = _rotate(rot, jnp.asarray(tree.slot_axis[:, k], dt))
         anchor = pos + _rotate(rot, jnp.asarray(tree.slot_pos[:, k], dt))
         angle = q[qa] - tree.slot_qpos0[:, k]
@@ -196,12 +180,12 @@ def _local_frames(tree: Tree, m: mujoco.MjModel, q):
         hinge = jnp.concatenate([jnp.cos(half), jnp.sin(half) * tree.slot_axis[:, k]], axis=-1)
         ball = q[np.minimum(qa[:, None] + np.arange(4), m.nq - 1)]
         ball = jnp.where(kind == BALL, ball, identity)
-        ball = ball / jnp.linalg.norm(ball, axis=-1, keepdims=True)
+        ball = ball / jnp.sqrt(jnp.sum(ball * ball, axis=-1, keepdims=True))
         free = q[np.minimum(qa[:, None] + np.arange(7), m.nq - 1)]
         free_quat = jnp.where(kind == FREE, free[:, 3:], identity)
-        free_quat = free_quat / jnp.linalg.norm(free_quat, axis=-1, keepdims=True)
-        turned = _quat_mul(quat, jnp.where(kind == BALL, ball, hinge))
-        about_anchor = anchor - _rotate(_quat_mat(turned), jnp.asarray(tree.slot_pos[:, k], dt))
+        free_quat = free_quat / jnp.sqrt(jnp.sum(free_quat * free_quat, axis=-1, keepdims=True))
+        turned = quaternion.mul(quat, jnp.where(kind == BALL, ball, hinge))
+        about_anchor = anchor - _rotate(quaternion.to_mat(turned), jnp.asarray(tree.slot_pos[:, k], dt))
         new_pos = jnp.where(kind == SLIDE, pos + axis * angle[:, None],
                             jnp.where((kind == HINGE) | (kind == BALL), about_anchor, pos))
         new_pos = jnp.where(kind == FREE, free[:, :3], new_pos)
@@ -220,13 +204,18 @@ def kinematics(ch: Character, q) -> Kinematics:
     tree = Tree.of(m)
     dt = q.dtype
     local_pos, local_quat, local_anchor, local_axis = _local_frames(tree, m, q)
-    xpos = jnp.zeros((m.nbody, 3), dt)
-    xquat = jnp.zeros((m.nbody, 4), dt).at[0, 0].set(1.0)
-    for level in tree.levels:  # compose with the parents, one tree level at a time
-        parent = tree.parent[level]
-        xpos = xpos.at[level].set(xpos[parent] + _rotate(_quat_mat(xquat[parent]), local_pos[level]))
-        xquat = xquat.at[level].set(_quat_mul(xquat[parent], local_quat[level]))
-    xmat = _quat_mat(xquat)
+    # compose with the parents one tree level at a time, appending each level's bodies
+    # (`row[b]`: body b's row so far; static gathers, no scatter per tangent under jacfwd)
+    xpos = jnp.zeros((1, 3), dt)
+    xquat = jnp.asarray([[1.0, 0.0, 0.0, 0.0]], dt)
+    row = np.zeros(m.nbody, np.int64)
+    for level in tree.levels:
+        parent = row[tree.parent[level]]
+        row[level] = xpos.shape[0] + np.arange(level.size)
+        xpos = jnp.concatenate([xpos, xpos[parent] + _rotate(quaternion.to_mat(xquat[parent]), local_pos[level])])
+        xquat = jnp.concatenate([xquat, quaternion.mul(xquat[parent], local_quat[level])])
+    xpos, xquat = xpos[row], xquat[row]
+    xmat = quaternion.to_mat(xquat)
     parent_mat, parent_pos = xmat[tree.parent], xpos[tree.parent]
     anchor = parent_pos[:, None] + jnp.einsum("bij,bkj->bki", parent_mat, local_anchor)  # [B, J, 3]
     axis = jnp.einsum("bij,bkj->bki", parent_mat, local_axis)
@@ -234,20 +223,20 @@ def kinematics(ch: Character, q) -> Kinematics:
 
     lever = anchor - reference
     zeros = jnp.zeros_like(axis)
-    hinge = jnp.concatenate([axis, jnp.cross(lever, axis)], -1).reshape(-1, 6)
+    hinge = jnp.concatenate([axis, quaternion.cross(lever, axis)], -1).reshape(-1, 6)
     slide = jnp.concatenate([zeros, axis], -1).reshape(-1, 6)
     body_axes = jnp.swapaxes(xmat, -1, -2)[:, None]  # [B, 1, 3 (k), 3]: column k of R_b
     rot = jnp.concatenate([jnp.broadcast_to(body_axes, lever.shape[:2] + (3, 3)),
-                           jnp.cross(lever[:, :, None], body_axes)], -1).reshape(-1, 6)
+                           quaternion.cross(lever[:, :, None], body_axes)], -1).reshape(-1, 6)
     trans = jnp.concatenate([jnp.zeros((3, 3), dt), jnp.eye(3, dtype=dt)], -1)
     cdof = jnp.concatenate([hinge, slide, rot, trans])[tree.cdof_row]
 
     gbody = m.geom_bodyid
-    gmat = _quat_mat(jnp.asarray(m.geom_quat, dt))
+    gmat = quaternion.to_mat(jnp.asarray(m.geom_quat, dt))
     return Kinematics(
         xpos=xpos, xmat=xmat,
         xipos=xpos + _rotate(xmat, jnp.asarray(m.body_ipos, dt)),
-        ximat=xmat @ _quat_mat(jnp.asarray(m.body_iquat, dt)),
+        ximat=xmat @ quaternion.to_mat(jnp.asarray(m.body_iquat, dt)),
         geom_xpos=xpos[gbody] + _rotate(xmat[gbody], jnp.asarray(m.geom_pos, dt)),
         geom_xmat=xmat[gbody] @ gmat,
         cdof=cdof, reference=reference,
@@ -258,7 +247,7 @@ def point_jacobian(ch: Character, kin: Kinematics, point, body) -> jax.Array:
     """Translational Jacobian [nv, 3] of the world point `point` [3] fixed to `body`
     (mj_jac's jacp, transposed): row j = l_j + a_j × (point − o) on the dofs that move it."""
     mask = jnp.asarray(chain_mask(ch.mj_model))[body]
-    rows = kin.cdof[:, 3:] + jnp.cross(kin.cdof[:, :3], point - kin.reference)
+    rows = kin.cdof[:, 3:] + quaternion.cross(kin.cdof[:, :3], point - kin.reference)
     return jnp.where(mask[:, None], rows, 0.0)
 
 
@@ -271,7 +260,7 @@ def point_velocities(kin: Kinematics, vel, points, bodies) -> jax.Array:
     """Velocities [P, 3] of world points [P, 3] fixed to `bodies` [P] (static) given the
     body velocities `vel` [B, 6]: v + ω × (p − o)."""
     v = vel[np.asarray(bodies)]
-    return v[:, 3:] + jnp.cross(v[:, :3], points - kin.reference)
+    return v[:, 3:] + quaternion.cross(v[:, :3], points - kin.reference)
 
 
 def point_forces(ch: Character, kin: Kinematics, points, bodies, forces) -> jax.Array:
@@ -283,19 +272,19 @@ def point_forces(ch: Character, kin: Kinematics, points, bodies, forces) -> jax.
     dt = forces.dtype
     onto = np.zeros((m.nbody, len(bodies)))
     onto[np.asarray(bodies), np.arange(len(bodies))] = 1.0
-    spatial = jnp.concatenate([jnp.cross(points - kin.reference, forces), forces], -1)
+    spatial = jnp.concatenate([quaternion.cross(points - kin.reference, forces), forces], -1)
     per_body = jnp.asarray(tree.subtree.astype(float) @ onto, dt) @ spatial  # [B, 6]
     return jnp.sum(kin.cdof * per_body[m.dof_bodyid], axis=1)
 
 
 def _cross_motion(v, s):  # [..., 6] ×ₘ [..., 6]
-    return jnp.concatenate([jnp.cross(v[..., :3], s[..., :3]),
-                            jnp.cross(v[..., :3], s[..., 3:]) + jnp.cross(v[..., 3:], s[..., :3])], -1)
+    return jnp.concatenate([quaternion.cross(v[..., :3], s[..., :3]),
+                            quaternion.cross(v[..., :3], s[..., 3:]) + quaternion.cross(v[..., 3:], s[..., :3])], -1)
 
 
 def _cross_force(v, f):  # [..., 6] ×f [..., 6]
-    return jnp.concatenate([jnp.cross(v[..., :3], f[..., :3]) + jnp.cross(v[..., 3:], f[..., 3:]),
-                            jnp.cross(v[..., :3], f[..., 3:])], -1)
+    return jnp.concatenate([quaternion.cross(v[..., :3], f[..., :3]) + quaternion.cross(v[..., 3:], f[..., 3:]),
+                            quaternion.cross(v[..., :3], f[..., 3:])], -1)
 
 
 def _inertia_times(m: mujoco.MjModel, kin: Kinematics, vel):
@@ -303,8 +292,8 @@ def _inertia_times(m: mujoco.MjModel, kin: Kinematics, vel):
     c = kin.xipos - kin.reference
     w = vel[:, :3]
     local = jnp.einsum("bji,bj->bi", kin.ximat, w) * m.body_inertia  # principal axes
-    momentum = m.body_mass[:, None] * (vel[:, 3:] + jnp.cross(w, c))
-    return jnp.concatenate([_rotate(kin.ximat, local) + jnp.cross(c, momentum), momentum], -1)
+    momentum = m.body_mass[:, None] * (vel[:, 3:] + quaternion.cross(w, c))
+    return jnp.concatenate([_rotate(kin.ximat, local) + quaternion.cross(c, momentum), momentum], -1)
 
 
 def bias_and_inertia_forces(ch: Character, kin: Kinematics, qvel, qacc) -> jax.Array:

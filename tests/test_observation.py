@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from cio_jax.joint import observation
-from cio_jax.model import configuration
+from cio_jax.model import quaternion
 from cio_jax.model.trajectory import Trajectory
 
 
@@ -34,7 +34,7 @@ def _rotz(a):
 def _transform(q, a, shift):
     q = np.array(q)
     q[0:3] = _rotz(a) @ q[0:3] + shift
-    q[3:7] = np.asarray(configuration.quat_mul(jnp.asarray(_yaw_quat(a)), jnp.asarray(q[3:7])))
+    q[3:7] = np.asarray(quaternion.mul(jnp.asarray(_yaw_quat(a)), jnp.asarray(q[3:7])))
     return q
 
 
@@ -128,11 +128,11 @@ def test_swimmer_body_frame_invariance(swimmer_body, first):
     s, a = observation.window_state_action(swimmer, window, task, first)
 
     turn = _quat_from_axis_angle([0.3, -1.0, 0.5], 2.1)
-    rot = np.asarray(configuration.quat_to_mat(jnp.asarray(turn)))
+    rot = np.asarray(quaternion.to_mat(jnp.asarray(turn)))
     shift = np.array([1.0, -2.0, 0.5])
     q2 = q.copy()
     q2[:, 0:3] = q[:, 0:3] @ rot.T + shift
-    q2[:, 3:7] = np.asarray(jax.vmap(lambda b: configuration.quat_mul(jnp.asarray(turn), b))(jnp.asarray(q[:, 3:7])))
+    q2[:, 3:7] = np.asarray(jax.vmap(lambda b: quaternion.mul(jnp.asarray(turn), b))(jnp.asarray(q[:, 3:7])))
     v2 = v_prev.copy()
     v2[0:3] = rot @ v_prev[0:3]
     moved = Trajectory(jnp.asarray(q2), window.f, window.r)

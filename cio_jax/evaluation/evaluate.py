@@ -28,7 +28,7 @@ from cio_jax.cio import problem as problem_lib
 from cio_jax.cio.costs import CostWeights, TaskData
 from cio_jax.config.checks import at_least
 from cio_jax.execution import execute
-from cio_jax.model import configuration, physics
+from cio_jax.model import physics, quaternion
 from cio_jax.model.character import Character
 from cio_jax.model.trajectory import Trajectory
 
@@ -63,7 +63,7 @@ def make_test_cases(ch: Character, key, n_rollouts: int, steps: int, switch_step
     if ch.spec.goal_space == "horizontal":
         yaw = np.asarray(jax.random.uniform(keys[1], (n_rollouts,), minval=-np.pi, maxval=np.pi))
         turn = np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], 1)
-        q[:, free + 3:free + 7] = np.asarray(jax.vmap(configuration.quat_mul)(jnp.asarray(turn),
+        q[:, free + 3:free + 7] = np.asarray(jax.vmap(quaternion.mul)(jnp.asarray(turn),
                                                                               jnp.asarray(q[:, free + 3:free + 7])))
     start = np.asarray(jax.vmap(lambda qq: physics.forward_kinematics(ch, qq).xpos[ch.root_body])(jnp.asarray(q)))
     d1, th1 = _direction(ch, keys[2], n_rollouts)

@@ -29,7 +29,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from cio_jax.model import configuration
+from cio_jax.model import configuration, quaternion
 from cio_jax.model.character import Character
 
 GOAL_OFFSET = slice(0, 3)  # the entries Gᵀ(p − g) of s: where the root is relative to the goal
@@ -66,7 +66,7 @@ def frame(ch: Character, heading, q=None) -> jax.Array:
             if q is None:
                 raise ValueError(f"character {ch.name!r}: policy_frame='body' needs the pose q")
             a = _free_root(ch)
-            return configuration.quat_to_mat(q[a + 3:a + 7])
+            return quaternion.to_mat(q[a + 3:a + 7])
         return jnp.eye(3, dtype=jnp.result_type(heading, float))
     c, s = jnp.cos(heading), jnp.sin(heading)
     z, o = jnp.zeros_like(c), jnp.ones_like(c)
@@ -92,7 +92,7 @@ def observe(ch: Character, q, r, v_prev, f_prev, goal, heading) -> jax.Array:
     a = _free_root(ch)
     g = frame(ch, heading, q).astype(q.dtype)
     pos = g.T @ (q[a:a + 3] - goal)
-    rot = g.T @ configuration.quat_to_mat(q[a + 3:a + 7])
+    rot = g.T @ quaternion.to_mat(q[a + 3:a + 7])
     joints = jnp.concatenate([q[:a], q[a + 7:]])
     return jnp.concatenate([pos, rot[:, :2].T.reshape(-1), joints, r, _velocity(ch, g, v_prev),
                             _forces(ch, g, f_prev)])

@@ -23,10 +23,6 @@ from cio_jax.model.character import Character
 _SMALL = 1e-12
 
 
-quat_mul = quaternion.mul
-quat_conj = quaternion.conj
-
-
 def quat_exp(w):
     """Rotation vector [..., 3] → unit quaternion [..., 4] (smooth at 0)."""
     th2 = jnp.sum(w * w, axis=-1, keepdims=True)
@@ -47,9 +43,6 @@ def quat_log(q):
     w_safe = jnp.where(small, 1.0, w)
     factor = jnp.where(small, 2.0 / w_safe * (1.0 - s2 / (3.0 * w_safe**2)), 2.0 * jnp.arctan2(s, w) / s)
     return factor * v
-
-
-quat_to_mat = quaternion.to_mat
 
 
 @functools.cache
@@ -89,7 +82,7 @@ def integrate(ch: Character, q, dq):
         if kind == "linear":
             out.append(q[qa:qa + n] + dq[da:da + n])
         else:
-            out.append(quat_mul(q[qa:qa + 4], quat_exp(dq[da:da + 3])))
+            out.append(quaternion.mul(q[qa:qa + 4], quat_exp(dq[da:da + 3])))
     return jnp.concatenate(out)
 
 
@@ -100,5 +93,5 @@ def difference(ch: Character, q1, q2):
         if kind == "linear":
             out.append(q2[qa:qa + n] - q1[qa:qa + n])
         else:
-            out.append(quat_log(quat_mul(quat_conj(q1[qa:qa + 4]), q2[qa:qa + 4])))
+            out.append(quat_log(quaternion.mul(quaternion.conj(q1[qa:qa + 4]), q2[qa:qa + 4])))
     return jnp.concatenate(out)

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 
-from cio_jax.model import configuration, fluid, rigid_body
+from cio_jax.model import fluid, quaternion, rigid_body
 from cio_jax.model.character import Character
 from cio_jax.model.rigid_body import Kinematics
 
@@ -52,8 +52,7 @@ def root_pose(ch: Character, q) -> tuple[jax.Array, jax.Array]:
     joint = m.joint(ch.spec.root_joints[0])
     if int(joint.type[0]) == mujoco.mjtJoint.mjJNT_FREE:
         a = int(joint.qposadr[0])
-        quat = q[a + 3:a + 7] / jnp.linalg.norm(q[a + 3:a + 7])
-        return q[a:a + 3], configuration.quat_to_mat(quat)
+        return q[a:a + 3], quaternion.to_mat(quaternion.normalize(q[a + 3:a + 7]))
     d = forward_kinematics(ch, q)
     return d.xpos[ch.root_body], d.xmat[ch.root_body]
 

@@ -1,8 +1,10 @@
 """Quaternions q = (w, x, y, z) [..., 4] (MuJoCo's convention), over any leading axes.
 
     mul(u, v)   Hamilton product u ⊗ v
+    conj(q)     conjugate (the inverse of a unit q)
     to_mat(q)   rotation matrix [..., 3, 3] of a unit q, in MuJoCo's homogeneous form
                 (R₀₀ = w² + x² − y² − z², …: `mju_quat2Mat`)
+    cross(a, b) cross product of 3-vectors [..., 3]
 
 Written component by component: XLA fuses these elementwise products into one loop. (A
 static gather of the components, `v[..., perm]`, traces to fewer ops but ran 25× slower
@@ -32,6 +34,11 @@ def mul(u: jax.Array, v: jax.Array) -> jax.Array:
 def conj(q: jax.Array) -> jax.Array:
     """q* [..., 4] (the inverse of a unit q)."""
     return q * jnp.asarray([1.0, -1.0, -1.0, -1.0], q.dtype)
+
+
+def normalize(x: jax.Array) -> jax.Array:
+    """x [..., k] scaled to unit length along the last axis."""
+    return x / jnp.sqrt(jnp.sum(x * x, axis=-1, keepdims=True))
 
 
 def to_mat(q: jax.Array) -> jax.Array:

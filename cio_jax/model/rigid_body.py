@@ -180,10 +180,10 @@ def _local_frames(tree: Tree, m: mujoco.MjModel, q):
         hinge = jnp.concatenate([jnp.cos(half), jnp.sin(half) * tree.slot_axis[:, k]], axis=-1)
         ball = q[np.minimum(qa[:, None] + np.arange(4), m.nq - 1)]
         ball = jnp.where(kind == BALL, ball, identity)
-        ball = ball / jnp.sqrt(jnp.sum(ball * ball, axis=-1, keepdims=True))
+        ball = quaternion.normalize(ball)
         free = q[np.minimum(qa[:, None] + np.arange(7), m.nq - 1)]
         free_quat = jnp.where(kind == FREE, free[:, 3:], identity)
-        free_quat = free_quat / jnp.sqrt(jnp.sum(free_quat * free_quat, axis=-1, keepdims=True))
+        free_quat = quaternion.normalize(free_quat)
         turned = quaternion.mul(quat, jnp.where(kind == BALL, ball, hinge))
         about_anchor = anchor - _rotate(quaternion.to_mat(turned), jnp.asarray(tree.slot_pos[:, k], dt))
         new_pos = jnp.where(kind == SLIDE, pos + axis * angle[:, None],

@@ -19,6 +19,12 @@ device and the batch unsplit. It has no
 effect when JAX's backend was started before `cio_jax` was imported, or when XLA_FLAGS
 already names a device count.
 
+Chunks: on each device the vmap runs `task_chunk()` tasks at a time (a `lax.map` over
+chunks, the batch padded to a multiple of the chunk). A vmap over all N tasks makes every
+intermediate of a stage N times one task's (a dynamics Jacobian's per-window temporaries:
+tens of MB at N = 32), far beyond the CPU's caches; a few tasks at a time keep them in
+cache. CIO_JAX_TASK_CHUNK=<k> sets the chunk, 0 one vmap over the whole batch.
+
 A jitted function whose body uses `over_tasks` runs on all devices, so its array
 arguments must be on all of them; `on_mesh(jitted)` moves arguments that live on one
 device (outputs of other computations, loaded checkpoints) onto the mesh before each call.
@@ -39,6 +45,8 @@ from jax.sharding import PartitionSpec as P
 
 AXIS = "tasks"
 ENV_HOST_DEVICES = "CIO_JAX_HOST_DEVICES"
+ENV_TASK_CHUNK = "CIO_JAX_TASK_CHUNK"
+DEFAULT_TASK_CHUNK = 4  # measured: swimmer outer step 1.35 → 1.25 s at N = 32, 8.1 → 6.3 s at N = 128
 
 
 def host_device_count() -> int:
@@ -89,27 +97,88 @@ def _per_task(fn, axes, arg):
     return jax.tree.map(lambda ax, a: a if ax is None else fn(a), axes, arg, is_leaf=_is_none)
 
 
+def task_chunk() -> int:
+    """Tasks per vmapped chunk in `over_tasks`: $CIO_JAX_TASK_CHUNK, else `DEFAULT_TASK_CHUNK`;
+    0 vmaps the whole batch at once."""
+    chosen = os.environ.get(ENV_TASK_CHUNK, "").strip()
+    if not chosen:
+        return DEFAULT_TASK_CHUNK
+    if not chosen.isdigit():
+        raise ValueError(f"{ENV_TASK_CHUNK}: must be an integer >= 0 (0: no chunks), got {chosen!r}")
+    return int(chosen)
+
+
+def _axes_and_size(in_axes, args):
+    axes = in_axes if isinstance(in_axes, (tuple, list)) else (in_axes,) * len(args)
+    leaf_axes = [_leaf_axes(ax, arg) for ax, arg in zip(axes, args)]
+    flat = [ax for tree in leaf_axes for ax in jax.tree.leaves(tree, is_leaf=_is_none)]
+    if any(ax not in (0, None) for ax in flat) or 0 not in flat:
+        raise ValueError(f"over_tasks: in_axes must be 0 or None per leaf, one 0 at least; got {in_axes!r}")
+    sizes = [a.shape[0] for tree, arg in zip(leaf_axes, args)
+             for ax, a in zip(jax.tree.leaves(tree, is_leaf=_is_none), jax.tree.leaves(arg)) if ax == 0]
+    return leaf_axes, sizes[0]
+
+
+def _flat_axes(in_axes, args) -> list:
+    """The in_axes entry (0 or None) of every leaf of `jax.tree.leaves(args)`, in order."""
+    axes = in_axes if isinstance(in_axes, (tuple, list)) else (in_axes,) * len(args)
+    out = []
+    for ax, arg in zip(axes, args):
+        if ax is None or isinstance(ax, int):
+            out += [ax] * len(jax.tree.leaves(arg))
+        else:  # a prefix tree of 0 / None entries, as vmap takes it
+            per_prefix = jax.tree.map(lambda a, sub: [a] * len(jax.tree.leaves(sub)), ax, arg, is_leaf=_is_none)
+            out += [a for group in jax.tree.leaves(per_prefix, is_leaf=lambda v: isinstance(v, list)) for a in group]
+    return out
+
+
+def _padded(leaf_axes, args, pad):
+    """The per-task leaves of `args` padded with `pad` copies of task 0."""
+    return tuple(_per_task(lambda a: jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)]), ax, arg)
+                 for ax, arg in zip(leaf_axes, args))
+
+
+def _in_chunks(batched, in_axes, chunk):
+    """`batched` (a vmap over tasks) run on `chunk` tasks at a time by `lax.map`: the same
+    program per chunk, a loop over chunks. The batch is padded to a multiple of `chunk`
+    (copies of task 0, dropped from the result), so the chunk's program is compiled once."""
+
+    def run(*args):
+        leaf_axes, n = _axes_and_size(in_axes, args)
+        if chunk <= 0 or n <= chunk:
+            return batched(*args)
+        pad = (-n) % chunk
+        if pad:
+            args = _padded(leaf_axes, args, pad)
+        flat_axes = _flat_axes(in_axes, args)
+        leaves, treedef = jax.tree.flatten(args)
+        m = (n + pad) // chunk  # explicit sizes: a leaf may have a zero-size axis (no contacts)
+        mapped = [a.reshape(m, chunk, *a.shape[1:]) for ax, a in zip(flat_axes, leaves) if ax == 0]
+
+        def one_chunk(chunk_leaves):
+            it = iter(chunk_leaves)
+            return batched(*treedef.unflatten([next(it) if ax == 0 else a for ax, a in zip(flat_axes, leaves)]))
+
+        out = jax.lax.map(one_chunk, mapped)
+        return jax.tree.map(lambda a: a.reshape(m * chunk, *a.shape[2:])[:n], out)
+
+    return run
+
+
 def over_tasks(fn, in_axes=0):
-    """`jax.vmap(fn, in_axes)` (outputs on axis 0), split over `task_mesh()` when there is
-    one. `in_axes`: as for vmap, with 0 or None per leaf (0: per task, None: shared)."""
-    batched = jax.vmap(fn, in_axes=in_axes)
+    """`jax.vmap(fn, in_axes)` (outputs on axis 0), evaluated `task_chunk()` tasks at a time
+    and split over `task_mesh()` when there is one. `in_axes`: as for vmap, with 0 or None
+    per leaf (0: per task, None: shared)."""
+    batched = _in_chunks(jax.vmap(fn, in_axes=in_axes), in_axes, task_chunk())
 
     def run(*args):
         mesh = task_mesh()
         if mesh is None:
             return batched(*args)
-        axes = in_axes if isinstance(in_axes, (tuple, list)) else (in_axes,) * len(args)
-        leaf_axes = [_leaf_axes(ax, arg) for ax, arg in zip(axes, args)]
-        flat = [ax for tree in leaf_axes for ax in jax.tree.leaves(tree, is_leaf=_is_none)]
-        if any(ax not in (0, None) for ax in flat) or 0 not in flat:
-            raise ValueError(f"over_tasks: in_axes must be 0 or None per leaf, one 0 at least; got {in_axes!r}")
-        sizes = [a.shape[0] for tree, arg in zip(leaf_axes, args)
-                 for ax, a in zip(jax.tree.leaves(tree, is_leaf=_is_none), jax.tree.leaves(arg)) if ax == 0]
-        n = sizes[0]
+        leaf_axes, n = _axes_and_size(in_axes, args)
         pad = (-n) % mesh.size
         if pad:
-            args = tuple(_per_task(lambda a: jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)]), ax, arg)
-                         for ax, arg in zip(leaf_axes, args))
+            args = _padded(leaf_axes, args, pad)
         specs = tuple(jax.tree.map(lambda ax: P() if ax is None else P(AXIS), tree, is_leaf=_is_none)
                       for tree in leaf_axes)
         out = jax.shard_map(batched, mesh=mesh, in_specs=specs, out_specs=P(AXIS), check_vma=False)(*args)

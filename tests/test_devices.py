@@ -128,3 +128,35 @@ def test_host_device_count_from_the_environment(monkeypatch):
     monkeypatch.setenv(devices.ENV_HOST_DEVICES, "two")
     with pytest.raises(ValueError, match="CIO_JAX_HOST_DEVICES: must be an integer >= 1"):
         devices.host_device_count()
+
+
+def test_chunked_over_tasks_equals_vmap(monkeypatch):
+    """`over_tasks` run 2 tasks at a time (lax.map over chunks, the batch of 5 padded to 6)
+    equals one vmap over all 5: the same elementwise arithmetic per task, so exactly."""
+    from typing import NamedTuple
+
+    import jax
+    import jax.numpy as jnp
+
+    class Pair(NamedTuple):
+        per_task: object
+        shared: object
+
+    def f(x, pair, nothing, scale):
+        return {"y": x * pair.per_task + pair.shared.sum() * scale, "norm": (x ** 2).sum()}
+
+    axes = (0, Pair(0, None), 0, None)
+    x = jnp.arange(15.0).reshape(5, 3)
+    pair = Pair(jnp.arange(5.0)[:, None], jnp.ones(4))
+    whole = jax.vmap(f, in_axes=axes)(x, pair, None, 2.0)
+    monkeypatch.setenv(devices.ENV_TASK_CHUNK, "2")
+    assert devices.task_chunk() == 2
+    chunked = jax.jit(devices.over_tasks(f, axes))(x, pair, None, 2.0)
+    assert chunked["y"].shape == (5, 3) and chunked["norm"].shape == (5,)
+    for key in whole:
+        assert jnp.array_equal(chunked[key], whole[key]), key
+    jaxpr = str(jax.make_jaxpr(devices.over_tasks(f, axes))(x, pair, None, 2.0))
+    assert "scan" in jaxpr or "while" in jaxpr  # really a loop over chunks, not one vmap
+    monkeypatch.setenv(devices.ENV_TASK_CHUNK, "few")
+    with pytest.raises(ValueError, match="CIO_JAX_TASK_CHUNK: must be an integer >= 0"):
+        devices.task_chunk()

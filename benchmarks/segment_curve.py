@@ -1,0 +1,148 @@
+"""Held-out control against the number of training segments (issue 17's scaling curve).
+
+For each `--trials` k, trains `cio-train experiment=<name> n_trials=k` with every other
+setting at the experiment's default (plus `--set` overrides, the same for every point), so
+N = k (1 + n_branches) segments, then evaluates it with `cio-eval seed=1 n_rollouts=50`
+(goal 1 m away, jumping once mid-way, the policy alone in the loop). One JSON line per
+point goes to `<out>/curve.jsonl`; `<out>/curve.png` plots held-out success, the median
+final and first-goal distances and the training tasks' success against N.
+
+Each point is a pair of subprocesses run one after the other (time them alone: the
+machine has 2 cores). A point whose eval.json exists is read, not rerun; a killed training
+run resumes from its checkpoint (`resume=true`), so the whole sweep can be restarted with
+the same command. Peak memory is the training processes' maximum resident set and the wall
+times theirs (`/usr/bin/time -v`, read back from each point's logs).
+
+    python benchmarks/segment_curve.py --experiment swimmer --trials 8 16 32 --out runs/curve_swimmer
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import re
+import subprocess
+import sys
+
+BIN = pathlib.Path(sys.executable).parent
+
+
+def _run(cmd: list[str], log: pathlib.Path) -> None:
+    """Run `cmd` under `/usr/bin/time -v`, stdout+stderr appended to `log`."""
+    with log.open("a") as f:
+        f.write("$ " + " ".join(cmd) + "\n")
+        f.flush()
+        proc = subprocess.run(["/usr/bin/time", "-v", *cmd], stdout=f, stderr=subprocess.STDOUT)
+    if proc.returncode != 0:
+        raise SystemExit(f"failed ({proc.returncode}): {' '.join(cmd)}; see {log}")
+
+
+def _resources(log: pathlib.Path) -> tuple[list[float], float]:
+    """(wall seconds of every process `log` records, the largest peak RSS in GiB)."""
+    text = log.read_text() if log.is_file() else ""
+    walls = []
+    for clock in re.findall(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): ([\d:.]+)", text):
+        parts = [float(v) for v in clock.split(":")]
+        walls.append(sum(v * 60 ** i for i, v in enumerate(reversed(parts))))
+    rss = [int(v) for v in re.findall(r"Maximum resident set size \(kbytes\): (\d+)", text)]
+    return walls, max(rss) / 2**20 if rss else float("nan")
+
+
+def point(args, k: int) -> dict:
+    run = pathlib.Path(args.out) / f"trials_{k:04d}"
+    train_dir, eval_dir = run / "train", run / "eval"
+    run.mkdir(parents=True, exist_ok=True)
+    row_path = run / "point.json"
+    if row_path.is_file():
+        return json.loads(row_path.read_text())
+    overrides = [f"experiment={args.experiment}", f"n_trials={k}", *args.set]
+    if not (train_dir / "train_summary.json").is_file():
+        resume = ["resume=true"] if (train_dir / "checkpoint.msgpack").is_file() else []
+        print(f"[curve] training n_trials={k} -> {train_dir}", flush=True)
+        _run([str(BIN / "cio-train"), *overrides, *resume, f"hydra.run.dir={train_dir}"], run / "train.log")
+    print(f"[curve] evaluating n_trials={k} -> {eval_dir}", flush=True)
+    _run([str(BIN / "cio-eval"), f"checkpoint={train_dir / 'checkpoint.msgpack'}", "seed=1",
+          f"n_rollouts={args.rollouts}", f"hydra.run.dir={eval_dir}"], run / "eval.log")
+    train_walls, rss_train = _resources(run / "train.log")
+    eval_walls, _ = _resources(run / "eval.log")
+    summary = json.loads((train_dir / "train_summary.json").read_text())
+    ev = json.loads((eval_dir / "eval.json").read_text())
+    tt = ev.get("training_tasks") or {}
+    row = {
+        "experiment": args.experiment, "n_trials": k, "n_segments": summary["n_segments"],
+        "overrides": args.set, "outer_iterations": summary["outer_iterations"],
+        "compile_s": summary["compile_s"], "train_s": summary["train_s"], "total_s": summary["total_s"],
+        "train_wall_s": sum(train_walls), "train_processes": len(train_walls), "eval_wall_s": eval_walls[-1],
+        "train_peak_rss_gib": rss_train,
+        "train_error": summary["final"].get("train_error"),
+        "success_rate": ev["success_rate"], "fall_rate": ev["fall_rate"],
+        "joint_position_error": ev["joint_position_error"],
+        "joint_position_error_hold_still": ev.get("joint_position_error_hold_still"),
+        "final_goal_distance_median": ev["final_goal_distance"]["median"],
+        "first_goal_distance_at_switch_median": ev["first_goal"]["distance_at_switch_median"],
+        "first_goal_reached_rate": ev["first_goal"]["reached_rate"],
+        "root_force_ratio": ev["root_force_ratio"], "step_ms": ev["step_ms"],
+        "training_tasks_policy_success_rate": tt.get("policy_success_rate"),
+        "training_tasks_policy_final_distance_median": tt.get("policy_final_distance_median"),
+    }
+    row_path.write_text(json.dumps(row, indent=1))
+    return row
+
+
+def plot(rows: list[dict], path: pathlib.Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = [r["n_segments"] for r in rows]
+    fig, ax = plt.subplots(1, 2, figsize=(9.5, 3.4))
+    ax[0].plot(n, [r["success_rate"] for r in rows], "o-", label="held-out success (≤ 0.2 m)")
+    ax[0].plot(n, [r["first_goal_reached_rate"] for r in rows], "s--", label="held-out first goal reached")
+    ax[0].plot(n, [r["training_tasks_policy_success_rate"] or 0 for r in rows], "^:", label="training tasks, policy")
+    if rows[0]["fall_rate"] is not None:
+        ax[0].plot(n, [r["fall_rate"] for r in rows], "x-", label="held-out fall rate")
+    ax[0].set_ylim(-0.03, 1.03)
+    ax[0].set_ylabel("fraction of rollouts")
+    ax[1].plot(n, [r["final_goal_distance_median"] for r in rows], "o-", label="final goal distance (median)")
+    ax[1].plot(n, [r["first_goal_distance_at_switch_median"] for r in rows], "s--",
+               label="first goal distance at the jump (median)")
+    ax[1].axhline(1.0, color="0.6", lw=0.8)
+    ax[1].set_ylabel("m (start: 1 m)")
+    for a in ax:
+        a.set_xscale("log", base=2)
+        a.set_xticks(n, [str(v) for v in n])
+        a.set_xlabel("training segments N")
+        a.legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--experiment", default="swimmer")
+    ap.add_argument("--trials", type=int, nargs="+", default=[8, 16, 32])
+    ap.add_argument("--set", nargs="*", default=[], help="cio-train overrides shared by every point")
+    ap.add_argument("--rollouts", type=int, default=50)
+    ap.add_argument("--out", default=None, help="default: runs/curve_<experiment>")
+    args = ap.parse_args()
+    args.out = args.out or f"runs/curve_{args.experiment}"
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for k in args.trials:
+        rows.append(point(args, k))
+        r = rows[-1]
+        print(f"[curve] N={r['n_segments']}: success {r['success_rate']:.2f}, final distance "
+              f"{r['final_goal_distance_median']:.2f} m, first goal {r['first_goal_distance_at_switch_median']:.2f} m, "
+              f"training tasks {r['training_tasks_policy_success_rate']}, {r['total_s'] / 60:.1f} min", flush=True)
+        (out / "curve.jsonl").write_text("".join(json.dumps(x) + "\n" for x in rows))
+        plot(rows, out / "curve.png", f"{args.experiment}: held-out control against training segments")
+    print(f"wrote {out / 'curve.jsonl'}, {out / 'curve.png'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -14,6 +14,11 @@ median as a ratio to the base's:
 
     python benchmarks/outer_step_parts.py --repeats 5 --variants "experimental.goal_tangents=0.15" \
         "outer.order=simultaneous" -- experiment=swimmer
+
+With `--chunks`, only the whole outer step is timed, once for each task chunk of
+`devices.over_tasks` (CIO_JAX_TASK_CHUNK; 0: one vmap over all tasks), in the same process:
+
+    python benchmarks/outer_step_parts.py --repeats 3 --chunks 0 4 8 -- experiment=swimmer n_trials=32
 """
 
 from __future__ import annotations
@@ -33,7 +38,11 @@ def main():
     ap.add_argument("--variants", nargs="+", default=None,
                     help="time only the whole step, for the base and each of these override lists")
     ap.add_argument("overrides", nargs="*", help="cio-train overrides, e.g. experiment=swimmer n_trials=16")
+    ap.add_argument("--chunks", type=int, nargs="+", default=None,
+                    help="time only the whole step, for each of these task chunks (0: no chunks)")
     args = ap.parse_args()
+    if args.chunks:
+        return compare_chunks(args, args.out or "benchmarks/results/outer_step_chunks.json")
     if args.variants:
         return compare_variants(args, args.out or "benchmarks/results/outer_step_variants.json")
 
@@ -92,6 +101,24 @@ def compare_variants(args, out):
     for row in rows.values():
         row["ratio_to_base"] = row["median_s"] / base
     write(out, {"overrides": list(args.overrides), "n_segments": int(state.mu.shape[0]), "variants": rows})
+
+
+def compare_chunks(args, out):
+    import os
+
+    from cio_jax import devices
+    from cio_jax.joint import outer
+
+    setup, state, params, key = coupled_inputs(list(args.overrides))
+    rows = {}
+    for chunk in args.chunks:
+        os.environ[devices.ENV_TASK_CHUNK] = str(chunk)  # read when the step is traced
+        rows[str(chunk)] = timed(f"chunk {chunk}", lambda st, k: outer.outer_step(setup, st, k), (state, key),
+                                 args.repeats)[0]
+    base = rows[str(args.chunks[0])]["median_s"]
+    for row in rows.values():
+        row["ratio_to_first"] = row["median_s"] / base
+    write(out, {"overrides": list(args.overrides), "n_segments": int(state.mu.shape[0]), "chunks": rows})
 
 
 def write(path, out):

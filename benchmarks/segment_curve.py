@@ -5,7 +5,8 @@ setting at the experiment's default (plus `--set` overrides, the same for every 
 N = k (1 + n_branches) segments, then evaluates it with `cio-eval seed=1 n_rollouts=50`
 (goal 1 m away, jumping once mid-way, the policy alone in the loop). One JSON line per
 point goes to `<out>/curve.jsonl`; `<out>/curve.png` plots held-out success, the median
-final and first-goal distances and the training tasks' success against N.
+final and first-goal distances and the training tasks' success against N, and
+`<out>/curve.md` holds the table.
 
 Each point is a pair of subprocesses run one after the other (time them alone: the
 machine has 2 cores). A point whose eval.json exists is read, not rerun; a killed training
@@ -97,7 +98,7 @@ def plot(rows: list[dict], path: pathlib.Path, title: str) -> None:
     import matplotlib.pyplot as plt
 
     n = [r["n_segments"] for r in rows]
-    fig, ax = plt.subplots(1, 2, figsize=(9.5, 3.4))
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.4))
     ax[0].plot(n, [r["success_rate"] for r in rows], "o-", label="held-out success (≤ 0.2 m)")
     ax[0].plot(n, [r["first_goal_reached_rate"] for r in rows], "s--", label="held-out first goal reached")
     ax[0].plot(n, [r["training_tasks_policy_success_rate"] or 0 for r in rows], "^:", label="training tasks, policy")
@@ -110,6 +111,14 @@ def plot(rows: list[dict], path: pathlib.Path, title: str) -> None:
                label="first goal distance at the jump (median)")
     ax[1].axhline(1.0, color="0.6", lw=0.8)
     ax[1].set_ylabel("m (start: 1 m)")
+    jpe = [r["joint_position_error"] for r in rows]
+    ax[2].errorbar(n, [j["mean"] for j in jpe], yerr=[j["std"] for j in jpe], fmt="o-", capsize=3,
+                   label="joint position error vs CIO")
+    hold = rows[0].get("joint_position_error_hold_still")
+    if hold:
+        ax[2].axhline(hold["mean"], color="0.5", ls="--", lw=1, label="holding the start pose")
+    ax[2].set_ylabel("rad (RMS, first T steps)")
+    ax[2].set_ylim(bottom=0)
     for a in ax:
         a.set_xscale("log", base=2)
         a.set_xticks(n, [str(v) for v in n])
@@ -119,6 +128,24 @@ def plot(rows: list[dict], path: pathlib.Path, title: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def table(rows: list[dict]) -> str:
+    """The curve as a markdown table (docs/experiments.md §17)."""
+    head = ("| segments (trials × 4) | held-out success | fall rate | final distance, median (m) | first goal at "
+            "the jump (m) | joint pos. error (rad) | training tasks: policy success / final distance (m) | "
+            "train error | compile + training (s) | peak memory (GiB) |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in rows:
+        jpe = r["joint_position_error"]
+        fall = "—" if r["fall_rate"] is None else f"{r['fall_rate']:.2f}"
+        lines.append(
+            f"| {r['n_segments']} ({r['n_trials']}) | {r['success_rate']:.2f} | {fall} | "
+            f"{r['final_goal_distance_median']:.2f} | {r['first_goal_distance_at_switch_median']:.2f} | "
+            f"{jpe['mean']:.3f} ± {jpe['std']:.3f} | {r['training_tasks_policy_success_rate']:.2f} / "
+            f"{r['training_tasks_policy_final_distance_median']:.2f} | {r['train_error']:.3f} | "
+            f"{r['compile_s']:.0f} + {r['train_s']:.0f} | {r['train_peak_rss_gib']:.1f} |")
+    return "\n".join(lines) + "\n"
 
 
 def main() -> None:
@@ -141,7 +168,9 @@ def main() -> None:
               f"training tasks {r['training_tasks_policy_success_rate']}, {r['total_s'] / 60:.1f} min", flush=True)
         (out / "curve.jsonl").write_text("".join(json.dumps(x) + "\n" for x in rows))
         plot(rows, out / "curve.png", f"{args.experiment}: held-out control against training segments")
-    print(f"wrote {out / 'curve.jsonl'}, {out / 'curve.png'}")
+        (out / "curve.md").write_text(table(rows))
+    print(table(rows))
+    print(f"wrote {out / 'curve.jsonl'}, {out / 'curve.png'}, {out / 'curve.md'}")
 
 
 if __name__ == "__main__":

@@ -109,14 +109,13 @@ def task_chunk() -> int:
 
 
 def _axes_and_size(in_axes, args):
+    """(the in_axes of each argument broadcast to its leaves, the number of tasks N)."""
     axes = in_axes if isinstance(in_axes, (tuple, list)) else (in_axes,) * len(args)
-    leaf_axes = [_leaf_axes(ax, arg) for ax, arg in zip(axes, args)]
-    flat = [ax for tree in leaf_axes for ax in jax.tree.leaves(tree, is_leaf=_is_none)]
+    flat = _flat_axes(in_axes, args)
     if any(ax not in (0, None) for ax in flat) or 0 not in flat:
         raise ValueError(f"over_tasks: in_axes must be 0 or None per leaf, one 0 at least; got {in_axes!r}")
-    sizes = [a.shape[0] for tree, arg in zip(leaf_axes, args)
-             for ax, a in zip(jax.tree.leaves(tree, is_leaf=_is_none), jax.tree.leaves(arg)) if ax == 0]
-    return leaf_axes, sizes[0]
+    n = next(a.shape[0] for ax, a in zip(flat, jax.tree.leaves(args)) if ax == 0)
+    return [_leaf_axes(ax, arg) for ax, arg in zip(axes, args)], n
 
 
 def _flat_axes(in_axes, args) -> list:

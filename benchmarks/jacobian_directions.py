@@ -106,7 +106,7 @@ def step_feature_parts(ch, x, repeats):
     q0, q1, q2 = x.q[:, :-2], x.q[:, 1:-1], x.q[:, 2:]
     diff = jax.vmap(jax.vmap(lambda a, b: configuration.difference(ch, a, b)))
     v_prev, v_next = diff(q0, q1) / ch.dt, diff(q1, q2) / ch.dt
-    flat = lambda a: a.reshape(-1, *a.shape[2:])  # noqa: E731
+    flat = lambda a: a.reshape(a.shape[0] * a.shape[1], *a.shape[2:])  # noqa: E731  (explicit: f may be empty)
     args = tuple(flat(a) for a in (q1, v_prev, (v_next - v_prev) / ch.dt, x.f[:, 1:-1], v_next))
     features = lambda *z: physics._features(ch, *z)  # noqa: E731
     pieces = {

@@ -23,7 +23,9 @@ Chunks: on each device the vmap runs `task_chunk()` tasks at a time (a `lax.map`
 chunks, the batch padded to a multiple of the chunk). A vmap over all N tasks makes every
 intermediate of a stage N times one task's (a dynamics Jacobian's per-window temporaries:
 tens of MB at N = 32), far beyond the CPU's caches; a few tasks at a time keep them in
-cache. CIO_JAX_TASK_CHUNK=<k> sets the chunk, 0 one vmap over the whole batch.
+cache. CIO_JAX_TASK_CHUNK=<k> sets the chunk, 0 one vmap over the whole batch. A batch of
+at most `MIN_CHUNKS` chunks stays one vmap: there the loop cost more compile time than it
+saved (the demo's 8 swimmer tasks: 142 s against 111 s, for 3 s less training).
 
 A jitted function whose body uses `over_tasks` runs on all devices, so its array
 arguments must be on all of them; `on_mesh(jitted)` moves arguments that live on one
@@ -47,6 +49,7 @@ AXIS = "tasks"
 ENV_HOST_DEVICES = "CIO_JAX_HOST_DEVICES"
 ENV_TASK_CHUNK = "CIO_JAX_TASK_CHUNK"
 DEFAULT_TASK_CHUNK = 4  # measured: swimmer outer step 1.35 → 1.25 s at N = 32, 8.1 → 6.3 s at N = 128
+MIN_CHUNKS = 4  # smaller batches stay one vmap: the demo's 8 tasks compiled in 142 s in chunks, 111 s without
 
 
 def host_device_count() -> int:
@@ -138,13 +141,14 @@ def _padded(leaf_axes, args, pad):
 
 
 def _in_chunks(batched, in_axes, chunk):
-    """`batched` (a vmap over tasks) run on `chunk` tasks at a time by `lax.map`: the same
-    program per chunk, a loop over chunks. The batch is padded to a multiple of `chunk`
-    (copies of task 0, dropped from the result), so the chunk's program is compiled once."""
+    """`batched` (a vmap over tasks) run on `chunk` tasks at a time by `lax.map` when the
+    batch has more than `MIN_CHUNKS` chunks: the same program per chunk, a loop over
+    chunks. The batch is padded to a multiple of `chunk` (copies of task 0, dropped from
+    the result), so the chunk's program is compiled once."""
 
     def run(*args):
         leaf_axes, n = _axes_and_size(in_axes, args)
-        if chunk <= 0 or n <= chunk:
+        if chunk <= 0 or n <= MIN_CHUNKS * chunk:
             return batched(*args)
         pad = (-n) % chunk
         if pad:

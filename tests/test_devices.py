@@ -131,8 +131,9 @@ def test_host_device_count_from_the_environment(monkeypatch):
 
 
 def test_chunked_over_tasks_equals_vmap(monkeypatch):
-    """`over_tasks` run 2 tasks at a time (lax.map over chunks, the batch of 5 padded to 6)
-    equals one vmap over all 5: the same elementwise arithmetic per task, so exactly."""
+    """`over_tasks` run 2 tasks at a time (lax.map over chunks, the batch of 9 padded to 10)
+    equals one vmap over all 9: the same elementwise arithmetic per task, so exactly; a
+    batch of at most `MIN_CHUNKS` chunks stays one vmap."""
     from typing import NamedTuple
 
     import jax
@@ -146,17 +147,19 @@ def test_chunked_over_tasks_equals_vmap(monkeypatch):
         return {"y": x * pair.per_task + pair.shared.sum() * scale, "norm": (x ** 2).sum()}
 
     axes = (0, Pair(0, None), 0, None)
-    x = jnp.arange(15.0).reshape(5, 3)
-    pair = Pair(jnp.arange(5.0)[:, None], jnp.ones(4))
+    x = jnp.arange(27.0).reshape(9, 3)
+    pair = Pair(jnp.arange(9.0)[:, None], jnp.ones(4))
     whole = jax.vmap(f, in_axes=axes)(x, pair, None, 2.0)
     monkeypatch.setenv(devices.ENV_TASK_CHUNK, "2")
-    assert devices.task_chunk() == 2
+    assert devices.task_chunk() == 2 and 9 > devices.MIN_CHUNKS * 2
     chunked = jax.jit(devices.over_tasks(f, axes))(x, pair, None, 2.0)
-    assert chunked["y"].shape == (5, 3) and chunked["norm"].shape == (5,)
+    assert chunked["y"].shape == (9, 3) and chunked["norm"].shape == (9,)
     for key in whole:
         assert jnp.array_equal(chunked[key], whole[key]), key
     jaxpr = str(jax.make_jaxpr(devices.over_tasks(f, axes))(x, pair, None, 2.0))
     assert "scan" in jaxpr or "while" in jaxpr  # really a loop over chunks, not one vmap
+    small = str(jax.make_jaxpr(devices.over_tasks(f, axes))(x[:8], Pair(pair.per_task[:8], pair.shared), None, 2.0))
+    assert "scan" not in small and "while" not in small  # 4 chunks or fewer: one vmap
     monkeypatch.setenv(devices.ENV_TASK_CHUNK, "few")
     with pytest.raises(ValueError, match="CIO_JAX_TASK_CHUNK: must be an integer >= 0"):
         devices.task_chunk()

@@ -147,22 +147,23 @@ def _in_chunks(batched, in_axes, chunk):
     the result), so the chunk's program is compiled once."""
 
     def run(*args):
-        leaf_axes, n = _axes_and_size(in_axes, args)
-        if chunk <= 0 or n <= MIN_CHUNKS * chunk:
-            return batched(*args)
-        pad = (-n) % chunk
-        if pad:
-            args = _padded(leaf_axes, args, pad)
         flat_axes = _flat_axes(in_axes, args)
         leaves, treedef = jax.tree.flatten(args)
-        m = (n + pad) // chunk  # explicit sizes: a leaf may have a zero-size axis (no contacts)
-        mapped = [a.reshape(m, chunk, *a.shape[1:]) for ax, a in zip(flat_axes, leaves) if ax == 0]
+        n = next((a.shape[0] for ax, a in zip(flat_axes, leaves) if ax == 0), 0)
+        if chunk <= 0 or n <= MIN_CHUNKS * chunk:
+            return batched(*args)  # (and bad in_axes: vmap's own error)
+        m = -(-n // chunk)
+        pad = m * chunk - n
+
+        def split(a):  # explicit sizes: a leaf may have a zero-size axis (no contacts)
+            a = jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)]) if pad else a
+            return a.reshape(m, chunk, *a.shape[1:])
 
         def one_chunk(chunk_leaves):
             it = iter(chunk_leaves)
             return batched(*treedef.unflatten([next(it) if ax == 0 else a for ax, a in zip(flat_axes, leaves)]))
 
-        out = jax.lax.map(one_chunk, mapped)
+        out = jax.lax.map(one_chunk, [split(a) for ax, a in zip(flat_axes, leaves) if ax == 0])
         return jax.tree.map(lambda a: a.reshape(m * chunk, *a.shape[2:])[:n], out)
 
     return run

@@ -4,7 +4,7 @@ PY      := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed-$(shell cat requirements.lock pyproject.toml | md5sum | cut -c1-8)
 export MUJOCO_GL ?= egl
 
-.PHONY: install sysdeps demo demo-optimize demo-swimmer test test-slow lint bench clean
+.PHONY: install sysdeps demo play demo-optimize demo-swimmer test test-slow lint bench clean
 
 # Offscreen rendering needs EGL (Mesa): install the Debian packages if the library is missing.
 sysdeps:
@@ -34,6 +34,14 @@ demo: install
 	  checkpoint_every=20 hydra.run.dir=runs/demo/train
 	$(VENV)/bin/cio-eval checkpoint=runs/demo/train/checkpoint.msgpack n_rollouts=8 n_reference=2 \
 	  reference_iterations=150 curve_checkpoints=3 training_tasks=false hydra.run.dir=runs/demo/eval
+
+# The demo policy steered along a scripted random walk of goals, headless: runs/demo/play/
+# (play.json, play.mp4). With a display, `.venv/bin/cio-play checkpoint=runs/demo/train/checkpoint.msgpack`
+# opens the viewer instead. PLAY_MODE=mujoco runs MuJoCo's hard physics.
+PLAY_MODE ?= soft
+play: install
+	$(VENV)/bin/cio-play checkpoint=runs/demo/train/checkpoint.msgpack goals=docs/goals/random_walk.yaml \
+	  execution.mode=$(PLAY_MODE) hydra.run.dir=runs/demo/play
 
 # Trajectory optimisation only: 4 biped tasks, video into runs/demo-optimize/.
 demo-optimize: install

@@ -6,10 +6,13 @@ Writes into the Hydra run dir:
                   first_goal {distance_at_switch_median, reached_rate}, per-rollout values,
                   the test-error curve over training checkpoints, timing, and
                   `training_tasks`: the training segments' own starts and goals executed
-                  with the policy and by replaying the optimised actions (fit vs. execution)
+                  with the policy and by replaying the optimised actions (fit vs. execution),
+                  and `hard_physics`: the same test rollouts in MuJoCo's own mj_step (hard
+                  contacts, no root force; `execution/hard_physics.py`), with the top level's
+                  keys (success_rate, fall_rate, joint_position_error, …)
     errors.png    training error (from the run's metrics.jsonl) and test joint position error
                   over outer iterations
-    rollouts.gif  a few rollouts; the green goal jumps at `switch_step`
+    rollouts.gif  a few rollouts (in `execution.mode`); the green goal jumps at `switch_step`
 """
 
 from __future__ import annotations
@@ -87,6 +90,57 @@ def _training_tasks(setup, ecfg, state, success_radius: float, fall_ratio: float
           f"{training_tasks['trajectory_final_distance_median']:.3f} m for the trajectories; falls "
           f"{training_tasks['fall_rate']}", flush=True)
     return training_tasks
+
+
+def _rollout_summary(rm, jpe, n_ref: int, step_ms: float, walker: bool, first_reached: float) -> dict:
+    """eval.json's keys for one set of test rollouts (the top level: T = 1 execution;
+    `hard_physics`: MuJoCo's mj_step)."""
+    return {
+        "success_rate": float(np.mean(rm.success)), "fall_rate": float(np.mean(rm.fell)) if walker else None,
+        "root_force_ratio": float(np.nanmean(rm.root_force_ratio)),
+        "joint_position_error": {"mean": float(np.nanmean(jpe)), "std": float(np.nanstd(jpe)), "n": n_ref},
+        "step_ms": step_ms,
+        "final_goal_distance": {"median": float(np.nanmedian(rm.final_goal_distance)),
+                                "max": float(np.nanmax(rm.final_goal_distance))},
+        "first_goal": {"distance_at_switch_median": float(np.nanmedian(rm.first_goal_distance)),
+                       "reached_rate": first_reached},
+        "rollouts": [{"final_goal_distance": float(d), "success": bool(s), "fell": bool(f),
+                      "root_force_ratio": float(r), "min_height_ratio": float(h) if walker else None,
+                      "first_goal_distance_at_switch": float(g)}
+                     for d, s, f, r, h, g in zip(*rm)],
+    }
+
+
+def _hard_physics(setup, ecfg, state, cases, ref, n_ref: int, success_radius: float, fall_ratio: float) -> dict:
+    """The same test rollouts in MuJoCo's hard physics (`hard_physics.rollouts`): eval.json's
+    `hard_physics` (its root_force_ratio: the root force the policy's motion would have
+    needed and did not get) and the rollouts themselves."""
+    import time
+
+    from cio_jax.evaluation import evaluate
+    from cio_jax.execution import hard_physics
+
+    ch, ocfg = setup.ch, setup.config
+    t0 = time.perf_counter()
+    ro = hard_physics.rollouts(ch, ocfg.policy, state.policy, cases.q_init, cases.goals, cases.headings,
+                               ecfg.substeps, ocfg.n_memory)
+    rollout_s = time.perf_counter() - t0
+    rm = evaluate.rollout_metrics(ch, ro, cases, success_radius, fall_ratio)
+    diverged = ro.info.diverged[:, -1]
+    rm = rm._replace(success=rm.success & ~diverged)  # a rollout MuJoCo could not integrate failed
+    jpe = evaluate.joint_position_error(ch, ro.q[:n_ref], ref.q)
+    step_ms = hard_physics.step_time_ms(ch, ocfg.policy, state.policy, cases.q_init[0], cases.goals[0, 0],
+                                        cases.headings[0, 0], ecfg.substeps, ocfg.n_memory)
+    first_reached = float(np.mean(rm.first_goal_distance <= success_radius))
+    walker = ch.spec.goal_space == "horizontal"
+    summary = {"substeps": ecfg.substeps, **_rollout_summary(rm, jpe, n_ref, step_ms, walker, first_reached),
+               "actuators_clipped": float(np.mean(ro.info.clipped)), "diverged_rate": float(np.mean(diverged)),
+               "rollouts_s": rollout_s}
+    print(f"[cio-eval] hard physics (MuJoCo mj_step, {ecfg.substeps} substeps): success "
+          f"{summary['success_rate']:.2f}, falls {summary['fall_rate']}, joint position error "
+          f"{summary['joint_position_error']['mean']:.4f} rad, root force it lacked {summary['root_force_ratio']:.3f} "
+          f"m g, control step {step_ms:.2f} ms", flush=True)
+    return {"summary": summary, "rollout": ro}
 
 
 def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
@@ -172,30 +226,22 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
         "checkpoint": str(ckpt), "character": ch.name, "ablation": train_cfg.get("ablation_name", "full"),
         "iteration": int(state.iteration), "seed": cfg.seed,
         "n_rollouts": cfg.n_rollouts, "steps": steps, "switch_step": switch,
-        "success_rate": float(np.mean(rm.success)), "fall_rate": float(np.mean(rm.fell)) if walker else None,
-        "root_force_ratio": float(np.nanmean(rm.root_force_ratio)),
-        "joint_position_error": {"mean": float(np.nanmean(jpe)), "std": float(np.nanstd(jpe)), "n": n_ref},
+        **_rollout_summary(rm, jpe, n_ref, step_ms, walker, first_reached),
         "joint_position_error_hold_still": {"mean": float(np.mean(still)), "std": float(np.std(still))},
-        "step_ms": step_ms,
-        "final_goal_distance": {"median": float(np.nanmedian(rm.final_goal_distance)),
-                                "max": float(np.nanmax(rm.final_goal_distance))},
         "train_error": train_rows[-1]["train_error"] if train_rows else None,
-        "first_goal": {"distance_at_switch_median": float(np.nanmedian(rm.first_goal_distance)),
-                       "reached_rate": first_reached},
-        "rollouts": [{"final_goal_distance": float(d), "success": bool(s), "fell": bool(f),
-                      "root_force_ratio": float(r), "min_height_ratio": float(h) if walker else None,
-                      "first_goal_distance_at_switch": float(g)}
-                     for d, s, f, r, h, g in zip(*rm)],
         "test_error_curve": curve,
         "training_tasks": training_tasks,
         "timing": {"rollouts_s": rollout_s, "reference_s": reference_s, "reference_cached": reference_cached},
         "train_time_s": meta.get("train_s"),
     }
+    hard = _hard_physics(setup, ecfg, state, cases, ref, n_ref, cfg.success_radius, cfg.fall_ratio)
+    result["hard_physics"] = hard["summary"]
     write_json(out_dir / "eval.json", result)
     if cfg.render.n_rollouts > 0:
         k = min(cfg.render.n_rollouts, cfg.n_rollouts)
         goals = np.concatenate([np.asarray(cases.goals[:k, :1]), np.asarray(cases.goals[:k])], axis=1)
-        frames = render.render_trajectories(ch, np.asarray(ro.q[:k]), goals, k, cfg.render.width, cfg.render.height)
+        shown = hard["rollout"].q if ecfg.mode == "mujoco" else ro.q  # the video shows execution.mode
+        frames = render.render_trajectories(ch, np.asarray(shown[:k]), goals, k, cfg.render.width, cfg.render.height)
         video = render.save_video(frames, str(out_dir / f"rollouts.{cfg.render.format}"), fps=1.0 / ch.dt)
         print(f"[cio-eval] video: {video}", flush=True)
     print(f"[cio-eval] joint position error {result['joint_position_error']['mean']:.4f} ± "

@@ -107,7 +107,8 @@ def load_run(checkpoint, execution: dict | None = None):
     meta = checkpoint_lib.load_metadata(checkpoint)
     cfg = OmegaConf.create(meta["config"])
     if execution is not None:
-        cfg.execution = OmegaConf.merge(cfg.execution, execution)
+        given = {k: v for k, v in _plain(execution).items() if v is not None}
+        cfg.execution = OmegaConf.merge(cfg.execution, given)
     setup, ecfg = build_setup(cfg)
     state, meta = checkpoint_lib.load(checkpoint, outer.init_state(setup, jax.random.PRNGKey(0)))
     return cfg, setup, ecfg, devices.place(state), meta

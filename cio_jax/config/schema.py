@@ -56,10 +56,20 @@ def settings_of(cls, exclude: tuple[str, ...] = (), name: str | None = None):
     return dataclasses.make_dataclass(name or f"{cls.__name__}Settings", fields)
 
 
+def overrides_of(cls, name: str):
+    """A mutable dataclass with the fields of `cls`, each Optional and None by default: the
+    settings a CLI may override on a saved run (None: keep the run's value)."""
+    hints = typing.get_type_hints(cls)
+    fields = [(f.name, Optional[_omegaconf_type(hints[f.name])], dataclasses.field(default=None))
+              for f in dataclasses.fields(cls)]
+    return dataclasses.make_dataclass(name, fields)
+
+
 WeightsSettings = settings_of(CostWeights, name="WeightsSettings")
 PolicySettings = settings_of(PolicyConfig, name="PolicySettings")
 RegressionSettings = settings_of(RegressionConfig, name="RegressionSettings")
 ExecutionSettings = settings_of(ExecConfig, name="ExecutionSettings")
+ExecutionOverrides = overrides_of(ExecConfig, name="ExecutionOverrides")
 OuterSettings = settings_of(OuterConfig, exclude=OUTER_TOP_LEVEL, name="OuterSettings")
 
 
@@ -162,13 +172,37 @@ class EvalSettings:
     reference_cache: Optional[str] = "~/.cache/cio_jax/references"
     training_tasks: bool = True
     curve_checkpoints: int = 6
-    execution: Optional[Dict[str, Any]] = None  # overrides of the training run's execution settings
+    # overrides of the training run's execution settings (null: the run's), e.g. execution.mode=mujoco
+    execution: ExecutionOverrides = dataclasses.field(default_factory=ExecutionOverrides)
     render: EvalRender = dataclasses.field(default_factory=EvalRender)
     x64: bool = True
     compilation_cache: Optional[str] = DEFAULT_CACHE
 
 
-SCHEMAS = {"optimize": OptimizeSettings, "train": TrainSettings, "eval": EvalSettings}
+@dataclasses.dataclass
+class PlayRender:
+    format: str = "mp4"  # scripted mode's video: mp4 or gif
+    width: int = 640
+    height: int = 480
+
+
+@dataclasses.dataclass
+class PlaySettings:
+    """cio-play: a trained policy steered live (viewer) or along a scripted goal path."""
+
+    checkpoint: Optional[str] = None
+    goals: Optional[str] = None  # a goals YAML file: scripted and headless; null: the viewer
+    duration: Optional[float] = None  # s of simulated time (null: the goals file's; viewer: until closed)
+    realtime: bool = True  # viewer: pace one control step per Δt of wall clock
+    fall_ratio: float = 0.7
+    screenshot: Optional[str] = None  # viewer: PNG of the X display at the end (e.g. under Xvfb)
+    execution: ExecutionOverrides = dataclasses.field(default_factory=ExecutionOverrides)
+    render: PlayRender = dataclasses.field(default_factory=PlayRender)
+    x64: bool = True
+    compilation_cache: Optional[str] = DEFAULT_CACHE
+
+
+SCHEMAS = {"optimize": OptimizeSettings, "train": TrainSettings, "eval": EvalSettings, "play": PlaySettings}
 
 
 def register() -> None:

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 
 from cio_jax.cio import costs
 from cio_jax.cio.costs import CostParams, CostWeights, TaskData
-from cio_jax.config.checks import at_least, non_negative, positive
+from cio_jax.config.checks import at_least, in_choices, non_negative, positive
 from cio_jax.joint import observation
 from cio_jax.joint import policy as policy_lib
 from cio_jax.linalg import banded
@@ -34,14 +34,20 @@ from cio_jax.model import configuration, physics
 from cio_jax.model.character import Character
 from cio_jax.model.trajectory import Trajectory
 
+MODES = ("soft", "mujoco")
+
 
 @dataclasses.dataclass(frozen=True)
 class ExecConfig:
     iterations: int = 4  # Gauss–Newton iterations per control step
     track_weight: float = 10.0  # w: weight of following the policy (action units)
     damping: float = 1e-6  # Levenberg damping (relative to diag(JᵀJ))
+    mode: str = "soft"  # "soft": this T = 1 solve; "mujoco": torques through mj_step (`hard_physics.py`)
+    substeps: int = 20  # mode "mujoco": MuJoCo steps per control step (2.5 ms: stable for a falling biped)
 
     def validate(self) -> ExecConfig:
+        in_choices("execution.mode", self.mode, MODES)
+        at_least("execution.substeps", self.substeps, 1)
         at_least("execution.iterations", self.iterations, 1)
         positive("execution.track_weight", self.track_weight)
         non_negative("execution.damping", self.damping)

@@ -28,10 +28,11 @@ from cio_jax.model.character import Character
 PARASITIC_DRAG = 0.05  # C_D0: skin friction of a thin plate
 
 
-def plate_force(velocity, normal, area, density, parasitic_drag=PARASITIC_DRAG):
-    """Fluid force [3] on a plate moving at `velocity` [3] with unit `normal` [3]."""
-    speed = jnp.sqrt(jnp.sum(velocity**2) + 1e-12)
-    normal_speed = jnp.dot(velocity, normal)
+def plate_force(velocity, normal, area, density, parasitic_drag=PARASITIC_DRAG, xp=jnp):
+    """Fluid force [3] on a plate moving at `velocity` [3] with unit `normal` [3]; `xp`:
+    the array module (NumPy for the hard-physics simulation's per-substep forces)."""
+    speed = xp.sqrt(xp.sum(velocity**2) + 1e-12)
+    normal_speed = xp.dot(velocity, normal)
     pressure = -density * area * speed * normal_speed * normal
     skin = -0.5 * density * area * parasitic_drag * speed * velocity
     return pressure + skin

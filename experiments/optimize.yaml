@@ -8,7 +8,7 @@ defaults:
 
 hydra:
   run:
-    dir: runs/optimize/${character}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: runs/optimize/${character_name:${character}}/${now:%Y-%m-%d_%H-%M-%S}
   job:
     name: optimize
     chdir: false

@@ -11,9 +11,9 @@ defaults:
 
 hydra:
   run:
-    dir: runs/train/${character}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: runs/train/${character_name:${character}}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
-    dir: runs/train-sweep/${character}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: runs/train-sweep/${character_name:${character}}/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}_h${policy.hidden}_l${policy.layers}
   job:
     name: train

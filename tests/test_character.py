@@ -59,11 +59,11 @@ CASES = {
     ),
     "site_and_body": (
         dataclasses.replace(BIPED, contact_points=(ContactPoint("a", site="heel_in_l", body="foot_l"),)),
-        r"contact_points\[0\] \('a'\): give exactly one of site= or body=",
+        r"contact_points\[0\] \('a'\): give exactly one of site=, body= or geom=",
     ),
     "neither_site_nor_body": (
         dataclasses.replace(BIPED, contact_points=(ContactPoint("a"),)),
-        r"contact_points\[0\] \('a'\): give exactly one of site= or body=",
+        r"contact_points\[0\] \('a'\): give exactly one of site=, body= or geom=",
     ),
     "missing_xml": (
         dataclasses.replace(BIPED, xml="/nonexistent/biped.xml"),
@@ -95,7 +95,7 @@ def test_spec_errors_name_field_and_allowed_values(case):
 
 
 def test_nonpositive_timestep_override_is_rejected():
-    with pytest.raises(SpecError, match=r"timestep: must be > 0 seconds, got 0"):
+    with pytest.raises(SpecError, match=r"timestep: must be a finite number > 0 seconds, got 0"):
         load_character(BIPED, timestep=0)
 
 

@@ -45,6 +45,7 @@ def _outputs(setup, state):
     return np.asarray(jax.vmap(lambda x: policy.apply(setup.config.policy, state.policy, x))(s))
 
 
+@pytest.mark.slow  # 38 s cold: a second process compiling the policy (make test-slow)
 def test_fresh_process_gets_the_same_policy(tmp_path):
     setup, state = _build()
     # a state that is not the template's: trained weights would differ from init, so move them

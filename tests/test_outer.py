@@ -92,6 +92,7 @@ def test_branches_start_on_parent(setup, uninterrupted, hopper):
     np.testing.assert_allclose(tasks.q_init[roots], np.broadcast_to(hopper.reference_qpos, (roots.size, hopper.nq)))
 
 
+@pytest.mark.slow  # 34 s cold: a second outer step compiled (make test-slow)
 def test_gains_every_reuses_between_recomputes(setup):
     """gains_every = 2, counted from the first fitted step (fit_start = 1): `outer.gains`
     computes a_s at outer steps 1 and 3 and hands back the previous gains, bit for bit, at

@@ -75,8 +75,8 @@ class CostWeights:
     def validate(self) -> CostWeights:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and v >= 0):
-                raise ValueError(f"weights.{f.name}: must be a number >= 0, got {v!r}")
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v < float("inf")):
+                raise ValueError(f"weights.{f.name}: must be a finite number >= 0, got {v!r}")
         return self
 
 

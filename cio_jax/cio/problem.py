@@ -18,6 +18,7 @@ import numpy as np
 
 from cio_jax import devices, solver
 from cio_jax.cio import costs
+from cio_jax.cio import tasks as tasks_lib
 from cio_jax.cio.costs import CostParams, CostWeights, TaskData
 from cio_jax.config.checks import at_least
 from cio_jax.model import trajectory
@@ -100,6 +101,7 @@ def optimize_tasks(problem: solver.BandedLeastSquares, ch: Character, tasks: Tas
     the run with an error naming the iteration and the tasks.
     """
     weights.validate()
+    tasks_lib.check_tasks(tasks)
     if not isinstance(iterations, int) or iterations < 0:
         raise ValueError(f"iterations: must be an integer >= 0, got {iterations!r}")
     horizon = problem.n_steps - 1

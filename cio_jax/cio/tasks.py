@@ -16,12 +16,25 @@ from cio_jax.config.checks import at_least
 from cio_jax.model.character import Character
 
 
+def check_tasks(tasks: TaskData) -> None:
+    """Host-side: every goal, heading and start finite (a NaN goal would otherwise surface as
+    a NaN cost iterations later). Skipped for traced arrays (inside jit)."""
+    for field in ("goal", "heading", "q_init", "v_init"):
+        try:
+            bad = ~np.isfinite(np.asarray(getattr(tasks, field)))
+        except jax.errors.TracerArrayConversionError:
+            return
+        if bad.any():
+            rows = np.flatnonzero(bad.reshape(bad.shape[0], -1).any(axis=1)) if bad.ndim else []
+            raise ValueError(f"tasks.{field}: must be finite; tasks {list(map(int, rows))[:8]} hold NaN or inf")
+
+
 def sample_tasks(ch: Character, key, n_tasks: int, distance: float = 1.0,
                  max_heading_offset_deg: float = 45.0, q_init=None) -> TaskData:
     """`n_tasks` tasks starting at rest from `q_init` (default: the reference pose)."""
     at_least("n_tasks", n_tasks, 1)
-    if not distance >= 0:
-        raise ValueError(f"distance: must be >= 0 m, got {distance}")
+    if not (np.isfinite(distance) and distance >= 0):
+        raise ValueError(f"distance: must be a finite number >= 0 m, got {distance}")
     if not 0 <= max_heading_offset_deg <= 180:
         raise ValueError(f"max_heading_offset_deg: must be in [0, 180], got {max_heading_offset_deg}")
     q0 = jnp.asarray(ch.reference_qpos if q_init is None else q_init)

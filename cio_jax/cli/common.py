@@ -61,6 +61,10 @@ def hydra_entry(config_name: str, run):
         message = schema.removed_override(sys.argv[1:])
         if message:
             raise SystemExit(f"config error: {message}")
+        try:
+            sys.argv[1:] = schema.with_kind_experiment(sys.argv[1:])
+        except ValueError as e:  # a spec file that cannot be read, or an unknown kind
+            raise SystemExit(f"config error: {e}") from None
         schema.register()
 
         @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name=config_name)

@@ -16,7 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from cio_jax.cli.common import hydra_entry, write_json
 from cio_jax.config.build import build_weights
-from cio_jax.config.checks import at_least, in_choices
+from cio_jax.config.checks import at_least, in_choices, positive
 from cio_jax.config.runtime import configure_jax
 
 
@@ -34,11 +34,14 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     at_least("n_tasks", cfg.n_tasks, 1)
     at_least("horizon", cfg.horizon, 2)
     at_least("iterations", cfg.iterations, 1)
+    positive("distance", cfg.distance)  # the goals' distance: finite (a NaN goal fails here, not in XLA)
     in_choices("render.format", cfg.render.format, ("gif", "mp4"))
     try:
-        ch = load_character(spec_by_name(cfg.character))
+        ch = load_character(spec_by_name(cfg.character), cfg.timestep)
     except ValueError as e:
         raise SystemExit(f"config error: {e}") from None
+    for note in ch.notes:
+        print(f"[cio-optimize] note: {note}", flush=True)
     weights = build_weights(cfg.weights)
     task_data = tasks_mod.sample_tasks(ch, jax.random.PRNGKey(cfg.seed), cfg.n_tasks, cfg.distance,
                                        cfg.max_heading_offset_deg)

@@ -72,6 +72,8 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
         metrics_path.write_text("")
     n = setup.segments.parent.shape[0]
     ds, da = setup.sizes
+    for note in setup.ch.notes:
+        print(f"[cio-train] note: {note}", flush=True)
     print(f"[cio-train] {setup.ch.name}: N={n} segments ({cfg.n_trials} trials x {1 + cfg.n_branches}), "
           f"T={cfg.horizon}, policy {cfg.policy.layers}x{cfg.policy.hidden} ({ds} -> {da}), "
           f"ablation {cfg.get('ablation_name', 'full')}; compiling the outer step...", flush=True)

@@ -76,7 +76,7 @@ def build_setup(cfg):
         frame = OmegaConf.select(cfg, "policy_frame", default=None)
         if frame is not None:
             spec = dataclasses.replace(spec, policy_frame=str(frame))
-        ch = load_character(spec)
+        ch = load_character(spec, OmegaConf.select(cfg, "timestep", default=None))
         weights = build_weights(cfg.weights)
         ocfg = outer.OuterConfig(horizon=cfg.horizon, policy=policy.PolicyConfig(**_plain(cfg.policy)),
                                  regression=regression.RegressionConfig(**_plain(cfg.regression)),

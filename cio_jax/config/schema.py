@@ -15,6 +15,7 @@ The YAML files in `experiments/` (installed as `cio_jax.experiments`) only overr
 from __future__ import annotations
 
 import dataclasses
+import pathlib
 import types
 import typing
 from typing import Any, Dict, Optional
@@ -100,7 +101,8 @@ class OptimizeRender:
 class OptimizeSettings:
     """cio-optimize: batched contact-invariant trajectory optimisation."""
 
-    character: str = "biped"
+    character: str = "biped"  # one of ours, or path/to/spec.yaml (cio_jax/model/characters/__init__.py)
+    timestep: Optional[float] = None  # Δt (s) of the optimisation; null: the character spec's (50 ms)
     seed: int = 0
     n_tasks: int = 16
     horizon: int = OuterConfig.horizon  # T steps of the model timestep (50 ms)
@@ -121,7 +123,8 @@ class OptimizeSettings:
 class TrainSettings:
     """cio-train: the joint method (trajectory optimisation + regression)."""
 
-    character: str = "biped"
+    character: str = "biped"  # one of ours, or path/to/spec.yaml
+    timestep: Optional[float] = None  # Δt (s) of the optimisation and execution; null: the spec's (50 ms)
     ablation_name: str = "full"
     seed: int = 0
     policy_frame: Optional[str] = None  # goal | body; null: the character's own
@@ -206,10 +209,29 @@ SCHEMAS = {"optimize": OptimizeSettings, "train": TrainSettings, "eval": EvalSet
 
 
 def register() -> None:
-    """Store the schemas as `<name>_schema` (the YAML primary configs list them first)."""
+    """Store the schemas as `<name>_schema` (the YAML primary configs list them first), and
+    the `character_name` resolver the run dirs use (a spec file's stem)."""
+    from omegaconf import OmegaConf
+
+    from cio_jax.model.characters import is_spec_file
+
+    OmegaConf.register_new_resolver(
+        "character_name", lambda c: pathlib.Path(str(c)).stem if is_spec_file(str(c)) else str(c), replace=True)
     cs = ConfigStore.instance()
     for name, node in SCHEMAS.items():
         cs.store(name=f"{name}_schema", node=node)
+
+
+def with_kind_experiment(overrides: list[str]) -> list[str]:
+    """`character=<spec.yaml>` without `experiment=`: add `experiment=<the kind's>` (walker:
+    biped, swimmer: swimmer), so the kind picks the weights and criteria; overrides given
+    on the command line still win. An explicit `experiment=` is kept."""
+    from cio_jax.model.characters import KINDS, is_spec_file, spec_kind
+
+    given = {o.split("=", 1)[0].lstrip("+~"): o.split("=", 1)[1] for o in overrides if "=" in o}
+    if "experiment" in given or not is_spec_file(given.get("character", "")):
+        return list(overrides)
+    return [f"experiment={KINDS[spec_kind(given['character'])]}", *overrides]
 
 
 def removed_override(overrides) -> str | None:

@@ -147,8 +147,8 @@ _CIO_MODULES = ("linalg/banded", "model/configuration", "cio/costs", "model/flui
 def reference_cache_key(ch: Character, cases: TestCases, horizon: int, iterations: int, weights: CostWeights,
                         continuation_start: float, ramp_iterations: int) -> str:
     """A digest of everything `reference_trajectories` depends on: the MJCF file, the
-    starts, first goals and headings, the sizes, the weights and continuation, the float
-    precision and the source of the CIO modules."""
+    spec and time step, the starts, first goals and headings, the sizes, the weights and
+    continuation, the float precision and the source of the CIO modules."""
     import dataclasses
     import hashlib
     import pathlib
@@ -159,7 +159,7 @@ def reference_cache_key(ch: Character, cases: TestCases, horizon: int, iteration
         h.update((pkg / f"{name}.py").read_bytes())
     h.update(pathlib.Path(ch.spec.xml).read_bytes())
     spec = dataclasses.replace(ch.spec, xml=pathlib.Path(ch.spec.xml).name)  # the file's bytes are hashed above
-    h.update(repr((ch.name, spec, horizon, iterations, float(continuation_start), int(ramp_iterations),
+    h.update(repr((ch.name, spec, ch.dt, horizon, iterations, float(continuation_start), int(ramp_iterations),
                    dataclasses.astuple(weights), str(cases.q_init.dtype))).encode())
     for a in (cases.q_init, cases.goals[:, 0], cases.headings[:, 0]):
         h.update(np.ascontiguousarray(np.asarray(a)).tobytes())

@@ -28,17 +28,30 @@ class SpecError(ValueError):
     """A `CharacterSpec` does not fit its MJCF model."""
 
 
+class ModelOptionWarning(UserWarning):
+    """`load_character` replaced one of the model's own options (its time step, its integrator)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class ContactPoint:
-    """A candidate contact point: a named site, or a point fixed in a named body.
+    """A candidate contact point: a named site, or a point fixed in a named body or geom.
 
-    Exactly one of `site` or `body` is given; `pos` is the point in the body's frame
-    (ignored for sites).
+    Exactly one of `site`, `body` or `geom` is given; `pos` is the point in the body's frame
+    (with `body`) or in the geom's own frame (with `geom`), ignored for sites. Published
+    models often name only their feet's geoms. A geom's frame is where MuJoCo compiles it:
+    a capsule or cylinder written with `fromto` has its origin at the midpoint and its z
+    axis along the segment, so its two ends are (0, 0, ±h), h = half the segment's length
+    (`size[1]`), and the tips of a capsule's caps a radius further, (0, 0, ±(h + r)). Which
+    sign is the `to` end depends on the segment's direction: MuJoCo turns z onto it by
+    the shortest rotation and keeps the body's own axes for a segment along ±z, so a shin
+    written `fromto="0 0 0 0 0 -0.4"` has its foot end at (0, 0, −0.2) (check with
+    `model.geom_quat`, or name the point in the body's frame with `body=`).
     """
 
     name: str
     site: str | None = None
     body: str | None = None
+    geom: str | None = None
     pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
@@ -62,6 +75,9 @@ class CharacterSpec:
         preferred direction, e.g. a neutrally buoyant swimmer: then one trajectory teaches
         the policy every rotated copy of itself).
       keyframe: name of the reference (standing) keyframe; `None` uses `qpos0`.
+      timestep: Δt (s) of the optimisation and of the execution. It replaces the model's
+        own `opt.timestep` (a note says so when they differ: published models often step
+        at 2–10 ms, while the method's trajectories are T steps of 50 ms).
     """
 
     xml: str
@@ -74,6 +90,7 @@ class CharacterSpec:
     goal_space: GoalSpace = "horizontal"
     policy_frame: str = "goal"
     keyframe: str | None = None
+    timestep: float = 0.05
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -97,6 +114,7 @@ class Character:
     total_mass: float
     standing_height: float  # root body height in the reference pose
     length_scale: float  # h in the torque unit m g h: standing height, or half the model extent if floating
+    notes: tuple[str, ...] = ()  # model options the loader overrode (the CLIs print them)
 
     @property
     def nq(self) -> int:
@@ -134,15 +152,31 @@ def _lookup(model, obj, count, name, field, kind) -> int:
 
 
 def load_character(spec: CharacterSpec, timestep: float | None = None) -> Character:
-    """Load and validate `spec`; `timestep` (s) overrides the model's `opt.timestep`."""
+    """Load and validate `spec`; `timestep` (s) overrides `spec.timestep`. Overridden
+    model options are listed in `Character.notes` and issued as `ModelOptionWarning`s."""
+    import warnings
+
     path = pathlib.Path(spec.xml)
     if not path.is_file():
         raise SpecError(f"xml: no MJCF file at {str(path)!r}")
-    model = mujoco.MjModel.from_xml_path(str(path))
-    if timestep is not None:
-        if not timestep > 0:
-            raise SpecError(f"timestep: must be > 0 seconds, got {timestep}")
-        model.opt.timestep = timestep
+    try:
+        model = mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as e:
+        raise SpecError(f"xml: MuJoCo cannot load {str(path)!r}: {str(e).strip()}") from None
+    step = spec.timestep if timestep is None else timestep
+    if not (isinstance(step, (int, float)) and np.isfinite(step) and step > 0):
+        raise SpecError(f"timestep: must be a finite number > 0 seconds, got {step!r}")
+    notes = []
+    if abs(model.opt.timestep - step) > 1e-12:
+        notes.append(f"the model's timestep {model.opt.timestep:g} s is replaced by the optimisation step {step:g} s")
+        model.opt.timestep = step
+    if model.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER:
+        name = mujoco.mjtIntegrator(model.opt.integrator).name.removeprefix("mjINT_")
+        notes.append(f"the model's integrator {name} is replaced by semi-implicit Euler (the optimiser's "
+                     f"discretisation)")
+        model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    for note in notes:
+        warnings.warn(f"{path.name}: {note}", ModelOptionWarning, stacklevel=2)
     if spec.medium_density < 0:
         raise SpecError(f"medium_density: must be >= 0 kg/m^3, got {spec.medium_density}")
     if not spec.friction > 0:
@@ -207,9 +241,17 @@ def load_character(spec: CharacterSpec, timestep: float | None = None) -> Charac
         if cp.name in seen:
             raise SpecError(f"{field}: duplicate contact point name; names so far: {sorted(seen)}")
         seen.add(cp.name)
-        if (cp.site is None) == (cp.body is None):
-            raise SpecError(f"{field}: give exactly one of site= or body=")
-        if cp.site is not None:
+        if sum(x is not None for x in (cp.site, cp.body, cp.geom)) != 1:
+            raise SpecError(f"{field}: give exactly one of site=, body= or geom=")
+        if cp.geom is not None:
+            g = _lookup(model, mujoco.mjtObj.mjOBJ_GEOM, model.ngeom, cp.geom, field, "geom")
+            if len(cp.pos) != 3:
+                raise SpecError(f"{field}: pos must have 3 numbers, got {cp.pos}")
+            rot = np.zeros(9)
+            mujoco.mju_quat2Mat(rot, model.geom_quat[g])
+            contact_body.append(int(model.geom_bodyid[g]))
+            contact_pos.append(model.geom_pos[g] + rot.reshape(3, 3) @ np.asarray(cp.pos, dtype=np.float64))
+        elif cp.site is not None:
             s = _lookup(model, mujoco.mjtObj.mjOBJ_SITE, model.nsite, cp.site, field, "site")
             contact_body.append(int(model.site_bodyid[s]))
             contact_pos.append(np.array(model.site_pos[s], dtype=np.float64))
@@ -286,4 +328,5 @@ def load_character(spec: CharacterSpec, timestep: float | None = None) -> Charac
         total_mass=float(np.sum(model.body_mass)),
         standing_height=standing_height,
         length_scale=standing_height if standing_height > 0.05 else 0.5 * float(model.stat.extent),
+        notes=tuple(notes),
     )

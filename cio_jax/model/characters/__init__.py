@@ -1,10 +1,25 @@
-"""Our own characters: MJCF files beside this module and their `CharacterSpec`s."""
+"""Our own characters: MJCF files beside this module and their `CharacterSpec`s, and
+characters described by a YAML file (`load_spec_file`), so that a model nobody here wrote
+runs from the command line alone: `cio-optimize character=path/to/spec.yaml`.
+
+The YAML file's keys are `CharacterSpec`'s fields plus `kind`:
+
+    xml: model.xml                 # relative to the YAML file, or absolute
+    root_joints: [root]
+    contact_points:                # mappings with ContactPoint's fields
+      - {name: left_toe, geom: left_foot, pos: [0.1, 0, -0.02]}
+    timestep: 0.05                 # the optimisation step (s); the model's own is overridden
+    kind: walker                   # walker | swimmer: which experiment's weights and criteria
+
+`kind` also sets the default `goal_space` (walker: horizontal, swimmer: 3d).
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import pathlib
 
-from cio_jax.model.character import CharacterSpec, ContactPoint
+from cio_jax.model.character import CharacterSpec, ContactPoint, SpecError
 
 _HERE = pathlib.Path(__file__).parent
 
@@ -37,10 +52,76 @@ SWIMMER = CharacterSpec(
 
 SPECS: dict[str, CharacterSpec] = {"biped": BIPED, "swimmer": SWIMMER}
 
+# kind of character → the experiment whose weights and criteria apply (experiments/experiment/)
+KINDS = {"walker": "biped", "swimmer": "swimmer"}
+_GOAL_SPACE = {"walker": "horizontal", "swimmer": "3d"}
+
+
+def is_spec_file(name: str) -> bool:
+    return str(name).endswith((".yaml", ".yml"))
+
+
+def _read_yaml(path: pathlib.Path) -> dict:
+    import yaml
+
+    if not path.is_file():
+        raise SpecError(f"character: no spec file {str(path)!r}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise SpecError(f"character: {str(path)!r} is not valid YAML ({e})") from None
+    if not isinstance(data, dict):
+        raise SpecError(f"character: {str(path)!r} must hold a mapping of CharacterSpec fields, got {data!r}")
+    return data
+
+
+def spec_kind(path) -> str:
+    """The `kind` of a spec file (walker or swimmer)."""
+    kind = _read_yaml(pathlib.Path(path).expanduser()).get("kind")
+    if kind not in KINDS:
+        raise SpecError(f"kind: must be one of {sorted(KINDS)} (which weights and criteria apply), got {kind!r}")
+    return kind
+
+
+def load_spec_file(path) -> CharacterSpec:
+    """The `CharacterSpec` a YAML file describes (see the module docstring)."""
+    path = pathlib.Path(path).expanduser().resolve()
+    data = dict(_read_yaml(path))
+    kind = spec_kind(path)
+    data.pop("kind")
+    fields = {f.name for f in dataclasses.fields(CharacterSpec)}
+    unknown = sorted(set(data) - fields)
+    if unknown:
+        raise SpecError(f"character ({path.name}): unknown keys {unknown}; allowed: {sorted(fields | {'kind'})}")
+    if "xml" not in data or "root_joints" not in data:
+        raise SpecError(f"character ({path.name}): xml and root_joints are required")
+    xml = pathlib.Path(str(data["xml"])).expanduser()
+    data["xml"] = str(xml if xml.is_absolute() else path.parent / xml)
+    points = []
+    cp_fields = {f.name for f in dataclasses.fields(ContactPoint)}
+    for i, cp in enumerate(data.get("contact_points") or []):
+        if not isinstance(cp, dict) or "name" not in cp or set(cp) - cp_fields:
+            raise SpecError(f"contact_points[{i}]: must be a mapping with name and one of site, body or geom "
+                            f"(fields {sorted(cp_fields)}), got {cp!r}")
+        if "pos" in cp:
+            cp = {**cp, "pos": tuple(float(x) for x in cp["pos"])}
+        points.append(ContactPoint(**cp))
+    data["contact_points"] = tuple(points)
+    for key in ("root_joints", "actuated_joints", "fluid_geoms"):
+        if data.get(key) is not None:
+            value = data[key]
+            data[key] = (value,) if isinstance(value, str) else tuple(value)
+    data.setdefault("goal_space", _GOAL_SPACE[kind])
+    return CharacterSpec(**data)
+
 
 def spec_by_name(name: str) -> CharacterSpec:
-    """The spec of one of our characters; raises with the known names otherwise."""
+    """The spec of one of our characters, or of a spec file (`*.yaml`); raises with the
+    known names otherwise."""
+    if is_spec_file(name):
+        return load_spec_file(name)
     try:
         return SPECS[name]
     except KeyError:
-        raise ValueError(f"character: unknown {name!r}; known characters are {sorted(SPECS)}") from None
+        raise ValueError(f"character: unknown {name!r}; known characters are {sorted(SPECS)}, "
+                         f"or a spec file path/to/spec.yaml") from None

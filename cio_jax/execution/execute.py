@@ -43,7 +43,7 @@ class ExecConfig:
     track_weight: float = 10.0  # w: weight of following the policy (action units)
     damping: float = 1e-6  # Levenberg damping (relative to diag(JᵀJ))
     mode: str = "soft"  # "soft": this T = 1 solve; "mujoco": torques through mj_step (`hard_physics.py`)
-    substeps: int = 20  # mode "mujoco": MuJoCo steps per control step (2.5 ms: stable for a falling biped)
+    substeps: int = 40  # mode "mujoco": MuJoCo steps per control step (1.25 ms: stable for a falling biped)
 
     def validate(self) -> ExecConfig:
         in_choices("execution.mode", self.mode, MODES)

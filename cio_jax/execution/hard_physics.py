@@ -50,6 +50,9 @@ GOAL_BODY = "goal"  # the mocap body `simulation_model(goal_marker=True)` adds
 mujoco.set_mju_user_warning(lambda message: logging.getLogger("mujoco").warning(message))
 
 
+MAX_SPEED = 1e3  # m/s or rad/s: no character of ours moves a dof this fast; a state that does has blown up
+
+
 class SimulationDiverged(FloatingPointError):
     """MuJoCo's integration became unstable (it would reset the state and go on)."""
 
@@ -188,6 +191,9 @@ class Simulator:
                 self._bad = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
                 raise SimulationDiverged(f"MuJoCo's simulation became unstable (non-finite or huge "
                                          f"accelerations) at t = {d.time:.3f} s")
+            if not np.all(np.abs(d.qvel) < MAX_SPEED):
+                raise SimulationDiverged(f"MuJoCo's simulation became unstable (a speed above {MAX_SPEED:g} "
+                                         f"m/s or rad/s) at t = {d.time:.3f} s")
         mujoco.mj_kinematics(m, d)  # poses of the new state (for the root height and display)
         return d.qpos.copy(), d.qvel.copy(), clipped
 

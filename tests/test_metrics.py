@@ -110,6 +110,12 @@ def test_one_foot_raised_for_three_steps(stand):
     assert np.all(np.abs(d.site_xpos[4:, 2]) < 1e-12)
     m = metrics.task_metrics(ch, raised, task)
     assert m["swing_steps"] == {"foot_l": 3, "foot_r": 0}
+    # the summary names the task that walks on one foot, and one that sank below 0.7 of its height
+    sunk = metrics.task_metrics(ch, _with_q(x, lambda t, q: q - np.eye(ch.nq)[2] * 0.4 * (t >= 2)), task)
+    still = metrics.task_metrics(ch, x, task)
+    summary = metrics.summarize([still, m, sunk], {"min_swing_steps": 2, "min_height_ratio": (">=", 0.7)})
+    assert summary["one_footed_tasks"] == [1]  # the left foot swings 3 steps, the right never
+    assert summary["not_stepping_tasks"] == [0, 2] and summary["fallen_tasks"] == [2]
 
 
 def test_friction_violation_fraction_by_hand(stand):

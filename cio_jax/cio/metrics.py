@@ -137,8 +137,27 @@ def passes(m: dict[str, Any], criteria: dict[str, Any]) -> bool:
     return True
 
 
+def gait_failures(per_task: list[dict[str, Any]], criteria: dict[str, Any]) -> dict[str, list[int]]:
+    """The tasks whose gait is wrong in the way a policy would copy (walkers): `one_footed`,
+    some foot swings for `min_swing_steps` steps (default 1) and another never does;
+    `not_stepping`, no foot does; `fallen`, the root sinks below the `min_height_ratio`
+    criterion (default 0.7) or tilts past `max_tilt_deg` (default 30°). Empty lists for
+    characters without feet."""
+    min_swing = criteria.get("min_swing_steps", 1)
+    low = criteria.get("min_height_ratio", (">=", 0.7))[1]
+    tilt = criteria.get("max_tilt_deg", ("<=", 30.0))[1]
+    swings = [list((m.get("swing_steps") or {}).values()) for m in per_task]
+    one_footed = [i for i, sw in enumerate(swings) if sw and max(sw) >= min_swing > min(sw)]
+    not_stepping = [i for i, sw in enumerate(swings) if sw and max(sw) < min_swing]
+    fallen = [i for i, m in enumerate(per_task)
+              if (m.get("min_height_ratio") is not None and m["min_height_ratio"] < low)
+              or (m.get("max_tilt_deg") is not None and m["max_tilt_deg"] > tilt)]
+    return {"one_footed": one_footed, "not_stepping": not_stepping, "fallen": fallen}
+
+
 def summarize(per_task: list[dict[str, Any]], criteria: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Mean, median and worst of each scalar metric, and how many tasks pass `criteria`."""
+    """Mean, median and worst of each scalar metric, how many tasks pass `criteria`, and
+    which tasks walk on one foot, do not step or fall (`gait_failures`)."""
     summary: dict[str, Any] = {"n_tasks": len(per_task)}
     for key in per_task[0]:
         if key == "task":
@@ -150,4 +169,6 @@ def summarize(per_task: list[dict[str, Any]], criteria: dict[str, Any] | None = 
     if criteria:
         summary["criteria"] = {k: list(v) if isinstance(v, tuple) else v for k, v in criteria.items()}
         summary["n_pass"] = int(sum(passes(m, criteria) for m in per_task))
+    for kind, tasks in gait_failures(per_task, criteria or {}).items():
+        summary[f"{kind}_tasks"] = tasks
     return summary

@@ -115,7 +115,10 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
         video = render.save_video(frames, str(out_dir / f"{ch.name}.{cfg.render.format}"), fps=1.0 / ch.dt)
         print(f"[cio-optimize] video: {video}")
     s = result["summary"]
-    print(f"[cio-optimize] {s.get('n_pass', '-')} / {cfg.n_tasks} tasks pass the criteria; "
+    gait = "".join(f"{label}: tasks {s[key]}; " for key, label in
+                   (("one_footed_tasks", "on one foot"), ("not_stepping_tasks", "not stepping"),
+                    ("fallen_tasks", "fallen")) if s[key])
+    print(f"[cio-optimize] {s.get('n_pass', '-')} / {cfg.n_tasks} tasks pass the criteria; {gait}"
           f"goal distance median {s['goal_distance']['median']:.3f} m; "
           f"root force ratio median {s['root_force_ratio']['median']:.4f}; metrics: {out_dir / 'metrics.json'}")
     return result

@@ -143,6 +143,7 @@ class Simulator:
         self.model = model if model is not None else simulation_model(ch, substeps)
         self.data = mujoco.MjData(self.model)
         self.act = actuation(self.model)
+        self._bad = 0  # MuJoCo's count of bad-acceleration warnings seen so far
         self._fluid = None
         if ch.fluid_geom.size:
             axis, area = fluid.plate_geometry(ch)
@@ -232,10 +233,8 @@ def rollouts(ch: Character, pconfig, pol, q0, goals, headings, substeps: int, n_
     HardStepInfo fields [R, K] (NumPy)."""
     q0, goals, headings = np.asarray(q0), np.asarray(goals), np.asarray(headings)
     R, K = goals.shape[:2]
-    sims = [Simulator(ch, substeps) for _ in range(R)]
-    model = sims[0].model
-    for s in sims[1:]:
-        s.model = model
+    model = simulation_model(ch, substeps)  # one compiled model, a MjData per rollout
+    sims = [Simulator(ch, substeps, model) for _ in range(R)]
     dtype = jnp.asarray(q0).dtype
     state = execute.ExecState(q=jnp.asarray(q0), v_prev=jnp.zeros((R, ch.nv), dtype),
                               f_prev=jnp.zeros((R, ch.n_contacts, 3), dtype), r=jnp.zeros((R, n_memory), dtype))

@@ -124,7 +124,7 @@ def _bad(tmp_path, **changes):
     ({"root_joints": "[hip]"}, r"root_joints: unknown joint 'hip'"),
     ({"timestep": "0"}, r"timestep: must be a finite number > 0 seconds, got 0"),
     ({"timestep": "-0.01"}, r"timestep: must be a finite number > 0 seconds"),
-    ({"kind": "bird"}, r"kind: must be one of \['swimmer', 'walker'\]"),
+    ({"kind": "bird"}, r"kind: must be one of \['flyer', 'swimmer', 'walker'\]"),
     ({"legs": "4"}, r"unknown keys \['legs'\]; allowed: \["),
     ({"xml": None}, r"xml and root_joints are required"),
 ])
@@ -162,6 +162,10 @@ def test_the_kind_picks_the_experiment(tmp_path):
     assert schema.with_kind_experiment([f"character={path}", "n_tasks=2"])[0] == "experiment=biped"
     swim = _write(tmp_path, spec=SPEC_YAML.replace("kind: walker", "kind: swimmer"))
     assert schema.with_kind_experiment([f"character={swim}"])[0] == "experiment=swimmer"
+    fly = _write(tmp_path, spec=SPEC_YAML.replace("kind: walker", "kind: flyer"))
+    assert schema.with_kind_experiment([f"character={fly}"])[0] == "experiment=bird"
+    flyer = spec_by_name(str(fly))  # flyers: 3D goals within 30° of level unless the file says
+    assert flyer.goal_space == "3d" and flyer.max_goal_elevation_deg == 30.0
     kept = [f"character={path}", "experiment=swimmer"]
     assert schema.with_kind_experiment(kept) == kept
     assert schema.with_kind_experiment(["character=biped"]) == ["character=biped"]

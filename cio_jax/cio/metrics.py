@@ -16,6 +16,9 @@ For one task with S = T + 1 steps (physics acts at t = 1 … T−1):
                          above 2 cm
     flight_steps         steps with every contact point above 2 cm (hops)
     swings_disjoint      the feet's longest swings happen at different times (walking)
+    max_height_loss      m, root height at the start less its lowest (flyers)
+    lift_ratio           mean_t Σ_g F_g,z / (m g): the fluid's upward force against the
+                         weight (flyers: characters in a fluid under gravity)
 Keys that do not apply to a character are None.
 """
 
@@ -31,7 +34,7 @@ import numpy as np
 
 from cio_jax.cio import costs
 from cio_jax.cio.costs import TaskData
-from cio_jax.model import configuration, physics
+from cio_jax.model import configuration, fluid, physics
 from cio_jax.model.character import Character
 from cio_jax.model.trajectory import Trajectory
 
@@ -40,8 +43,8 @@ CONTACT_DISTANCE = 0.02  # m: a point higher than this is "not in contact"
 
 @functools.partial(jax.jit, static_argnums=0)
 def _evaluate(ch: Character, x: Trajectory):
-    """Per-step physics of one trajectory: tau [T−1, nv], contact heights [S, C],
-    root position [S, 3] and rotation [S, 3, 3]."""
+    """Per-step physics of one trajectory: tau [T−1, nv], contact points [S, C, 3], root
+    position [S, 3] and rotation [S, 3, 3], vertical fluid force [T−1]."""
     q = x.q
     v = jax.vmap(lambda a, b: configuration.difference(ch, a, b))(q[:-1], q[1:]) / ch.dt
     acc = (v[1:] - v[:-1]) / ch.dt
@@ -49,7 +52,11 @@ def _evaluate(ch: Character, x: Trajectory):
         q[1:-1], v[:-1], acc, x.f[1:-1])
     kin = jax.vmap(lambda qq: physics.forward_kinematics(ch, qq))(q)
     contact = jax.vmap(lambda d: physics.contact_points(ch, d))(kin) if ch.n_contacts else jnp.zeros((q.shape[0], 0, 3))
-    return ph.tau, contact, kin.xpos[:, ch.root_body], kin.xmat[:, ch.root_body]
+    lift = jnp.zeros(acc.shape[0], q.dtype)
+    if ch.fluid_geom.size:
+        inner = jax.tree.map(lambda a: a[1:-1], kin)  # the poses physics acts at, as in step_physics
+        lift = jax.vmap(lambda d, vv: fluid.plate_forces(ch, d, vv)[:, 2].sum())(inner, v[:-1])
+    return ph.tau, contact, kin.xpos[:, ch.root_body], kin.xmat[:, ch.root_body], lift
 
 
 def _longest_run(mask: np.ndarray) -> tuple[int, int]:
@@ -64,10 +71,11 @@ def _longest_run(mask: np.ndarray) -> tuple[int, int]:
 
 def task_metrics(ch: Character, x: Trajectory, task: TaskData) -> dict[str, Any]:
     """Metrics of one task's trajectory (unbatched arrays)."""
-    tau, contact, root_pos, root_rot = (np.asarray(a) for a in _evaluate(ch, x))
+    tau, contact, root_pos, root_rot, lift = (np.asarray(a) for a in _evaluate(ch, x))
     mg = ch.total_mass * 9.81
     mgh = mg * ch.length_scale
     walker = ch.spec.goal_space == "horizontal"
+    flyer = not walker and bool(ch.fluid_geom.size) and bool(np.any(ch.mj_model.opt.gravity != 0))
     goal = np.asarray(task.goal)
     if walker:
         goal_distance = float(np.linalg.norm(root_pos[-1, :2] - goal[:2]))
@@ -92,6 +100,8 @@ def task_metrics(ch: Character, x: Trajectory, task: TaskData) -> dict[str, Any]
         "swing_steps": None,
         "flight_steps": None,
         "swings_disjoint": None,
+        "max_height_loss": float(root_pos[0, 2] - root_pos[:, 2].min()) if flyer else None,
+        "lift_ratio": float(lift.mean() / mg) if flyer else None,
     }
     if ch.n_contacts:
         height = contact[..., 2]  # [S, C]
@@ -121,11 +131,15 @@ def batch_metrics(ch: Character, xs: Trajectory, tasks: TaskData) -> list[dict[s
 
 def passes(m: dict[str, Any], criteria: dict[str, Any]) -> bool:
     """Does one task meet `criteria` ({metric: ("<=" | ">=", bound)}, plus "min_swing_steps":
-    every foot swings at least that many steps, the feet's longest swings disjoint)?"""
+    every foot swings at least that many steps, and, unless "swings_disjoint" is false
+    (quadrupeds: diagonal feet may swing together), the feet's longest swings disjoint)?"""
     for key, rule in criteria.items():
+        if key == "swings_disjoint":
+            continue
         if key == "min_swing_steps":
             swings = m["swing_steps"] or {}
-            if not swings or min(swings.values()) < rule or not m["swings_disjoint"]:
+            disjoint = m["swings_disjoint"] or not criteria.get("swings_disjoint", True)
+            if not swings or min(swings.values()) < rule or not disjoint:
                 return False
             continue
         op, bound = rule

@@ -43,14 +43,11 @@ def sample_tasks(ch: Character, key, n_tasks: int, distance: float = 1.0,
     k_dir, k_head = jax.random.split(key)
     # root position from the reference pose (free root: qpos[0:3])
     start = root_position(ch, np.asarray(q0))
+    direction, theta = goal_directions(ch, k_dir, n_tasks)
     if ch.spec.goal_space == "horizontal":
-        theta = jax.random.uniform(k_dir, (n_tasks,), minval=-jnp.pi, maxval=jnp.pi)
         offset = jnp.deg2rad(max_heading_offset_deg) * jax.random.uniform(k_head, (n_tasks,), minval=-1.0, maxval=1.0)
-        direction = jnp.stack([jnp.cos(theta), jnp.sin(theta), jnp.zeros_like(theta)], axis=1)
         heading = theta + offset
     else:
-        v = jax.random.normal(k_dir, (n_tasks, 3))
-        direction = v / jnp.linalg.norm(v, axis=1, keepdims=True)
         heading = jnp.zeros(n_tasks)
     goal = jnp.asarray(start) + distance * direction
     return TaskData(
@@ -59,6 +56,24 @@ def sample_tasks(ch: Character, key, n_tasks: int, distance: float = 1.0,
         goal=goal.astype(q0.dtype),
         heading=heading.astype(q0.dtype),
     )
+
+
+def goal_directions(ch: Character, key, n: int) -> tuple[jax.Array, jax.Array]:
+    """Unit directions [n, 3] to the goals and their azimuths θ [n]: horizontal for walkers;
+    for 3D goals uniform on the sphere, or on its band within `max_goal_elevation_deg` of
+    the horizontal (uniform on the sphere ⇔ z uniform in [−1, 1]; θ is then 0)."""
+    if ch.spec.goal_space == "horizontal":
+        theta = jax.random.uniform(key, (n,), minval=-jnp.pi, maxval=jnp.pi)
+        return jnp.stack([jnp.cos(theta), jnp.sin(theta), jnp.zeros_like(theta)], axis=1), theta
+    if ch.spec.max_goal_elevation_deg >= 90.0:
+        v = jax.random.normal(key, (n, 3))
+        return v / jnp.linalg.norm(v, axis=1, keepdims=True), jnp.zeros(n)
+    k_z, k_az = jax.random.split(key)
+    top = np.sin(np.deg2rad(ch.spec.max_goal_elevation_deg))
+    z = jax.random.uniform(k_z, (n,), minval=-top, maxval=top)
+    az = jax.random.uniform(k_az, (n,), minval=-jnp.pi, maxval=jnp.pi)
+    r = jnp.sqrt(1.0 - z**2)
+    return jnp.stack([r * jnp.cos(az), r * jnp.sin(az), z], axis=1), jnp.zeros(n)
 
 
 def root_position(ch: Character, q) -> np.ndarray:

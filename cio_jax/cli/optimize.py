@@ -25,7 +25,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from cio_jax.cio import metrics, problem
+    from cio_jax.cio import metrics, problem, restarts
     from cio_jax.cio import tasks as tasks_mod
     from cio_jax.model import render
     from cio_jax.model.character import load_character
@@ -34,6 +34,8 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     at_least("n_tasks", cfg.n_tasks, 1)
     at_least("horizon", cfg.horizon, 2)
     at_least("iterations", cfg.iterations, 1)
+    at_least("restarts", cfg.restarts, 0)
+    at_least("restart_iterations", cfg.restart_iterations, 1)
     positive("distance", cfg.distance)  # the goals' distance: finite (a NaN goal fails here, not in XLA)
     in_choices("render.format", cfg.render.format, ("gif", "mp4"))
     try:
@@ -84,14 +86,27 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     except FloatingPointError as e:
         raise SystemExit(f"[cio-optimize] stopped: {e}") from None
     jax.block_until_ready(state.x)
+    criteria = {k: (tuple(v) if not isinstance(v, (int, float)) else v)
+                for k, v in OmegaConf.to_container(cfg.criteria).items()}
+    restart_log = []
+    for round_ in range(cfg.restarts if criteria else 0):
+        stuck = ~np.array([metrics.passes(m, criteria) for m in metrics.batch_metrics(ch, state.x, task_data)])
+        if not stuck.any() or stuck.all():
+            break
+        state, report = restarts.restart_stuck(prob, ch, task_data, weights, state, stuck,
+                                               cfg.restart_iterations, cfg.mu0)
+        restart_log.append(report)
+        print(f"[cio-optimize] restart {round_ + 1}: tasks {report['restarted']} from the trajectories of "
+              f"{report['donors']}, {cfg.restart_iterations} iterations; lower cost: {report['improved']} "
+              f"({time.perf_counter() - t_start:.1f} s)", flush=True)
+        if not report["improved"]:
+            break
     solve_s = time.perf_counter() - t_start
     progress.close()
 
     np.savez(out_dir / "trajectories.npz", q=np.asarray(state.x.q), f=np.asarray(state.x.f),
              r=np.asarray(state.x.r), goal=np.asarray(task_data.goal), heading=np.asarray(task_data.heading),
              q_init=np.asarray(task_data.q_init), cost=np.asarray(state.cost), dt=ch.dt)
-    criteria = {k: (tuple(v) if not isinstance(v, (int, float)) else v)
-                for k, v in OmegaConf.to_container(cfg.criteria).items()}
     per_task = metrics.batch_metrics(ch, state.x, task_data)
     for i, m in enumerate(per_task):
         m["task"] = i
@@ -105,6 +120,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
         "seed": cfg.seed,
         "tasks": per_task,
         "summary": metrics.summarize(per_task, criteria),
+        "restarts": restart_log,
         "timing": {"compile_s": compile_s, "solve_s": solve_s, "iterations": cfg.iterations,
                    "iteration_s": solve_s / cfg.iterations},
     }

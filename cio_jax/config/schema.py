@@ -109,6 +109,8 @@ class OptimizeSettings:
     distance: float = 1.0  # m from the start to each goal
     max_heading_offset_deg: float = 45.0
     iterations: int = 150  # Levenberg–Marquardt iterations (all tasks in one vmap)
+    restarts: int = 1  # rounds of restarting the tasks that fail `criteria` from the nearest passing one (cio/restarts.py; 0: off)
+    restart_iterations: int = 150  # LM iterations of each restart round (full physics)
     mu0: float = OuterConfig.mu0  # initial Levenberg damping
     log_every: int = 10
     weights: WeightsSettings = dataclasses.field(default_factory=WeightsSettings)

@@ -26,6 +26,7 @@ import numpy as np
 
 from cio_jax.cio import problem as problem_lib
 from cio_jax.cio.costs import CostWeights, TaskData
+from cio_jax.cio.tasks import goal_directions
 from cio_jax.config.checks import at_least
 from cio_jax.execution import execute
 from cio_jax.model import physics, quaternion
@@ -41,12 +42,7 @@ class TestCases(NamedTuple):
 
 
 def _direction(ch: Character, key, n):
-    k1, k2 = jax.random.split(key)
-    if ch.spec.goal_space == "horizontal":
-        theta = jax.random.uniform(k1, (n,), minval=-jnp.pi, maxval=jnp.pi)
-        return jnp.stack([jnp.cos(theta), jnp.sin(theta), jnp.zeros(n)], 1), theta
-    v = jax.random.normal(k1, (n, 3))
-    return v / jnp.linalg.norm(v, axis=1, keepdims=True), jnp.zeros(n)
+    return goal_directions(ch, jax.random.split(key)[0], n)
 
 
 def make_test_cases(ch: Character, key, n_rollouts: int, steps: int, switch_step: int,

@@ -68,7 +68,10 @@ class CharacterSpec:
       fluid_geoms: box geoms that feel lift and drag (flat plates, normal = thinnest axis).
       medium_density: kg/m³ of the surrounding fluid (1000 water, 1.2 air, 0 none).
       friction: Coulomb friction coefficient of the ground.
-      goal_space: "horizontal" (walkers: goals in the ground plane) or "3d" (swimmers).
+      goal_space: "horizontal" (walkers: goals in the ground plane) or "3d" (swimmers, flyers).
+      max_goal_elevation_deg: 3D goals only: the largest angle of a goal's direction above or
+        below the horizontal (90: anywhere on the sphere; flyers 30, so that no goal lies more
+        than half the goal distance below the start).
       policy_frame: axes of the policy's sensory state and action (`observation.py`):
         "goal" (walkers: R_z of the goal heading; 3D goals: the world's axes) or "body"
         (3D goals only: the root body's own axes, for characters whose physics has no
@@ -88,6 +91,7 @@ class CharacterSpec:
     medium_density: float = 0.0
     friction: float = 1.0
     goal_space: GoalSpace = "horizontal"
+    max_goal_elevation_deg: float = 90.0
     policy_frame: str = "goal"
     keyframe: str | None = None
     timestep: float = 0.05
@@ -183,6 +187,8 @@ def load_character(spec: CharacterSpec, timestep: float | None = None) -> Charac
         raise SpecError(f"friction: must be > 0, got {spec.friction}")
     if spec.goal_space not in ("horizontal", "3d"):
         raise SpecError(f"goal_space: must be 'horizontal' or '3d', got {spec.goal_space!r}")
+    if not 0 <= spec.max_goal_elevation_deg <= 90:
+        raise SpecError(f"max_goal_elevation_deg: must be in [0, 90] degrees, got {spec.max_goal_elevation_deg}")
     if spec.policy_frame not in ("goal", "body"):
         raise SpecError(f"policy_frame: must be 'goal' or 'body', got {spec.policy_frame!r}")
     if spec.policy_frame == "body" and spec.goal_space != "3d":

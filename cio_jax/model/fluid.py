@@ -46,16 +46,21 @@ def plate_geometry(ch: Character) -> tuple[np.ndarray, np.ndarray]:
     return axis.astype(np.int32), area
 
 
-def generalized_force(ch: Character, d: rigid_body.Kinematics, qvel) -> jax.Array:
-    """Σ_g J_p(g)ᵀ F_g [nv]; `d`: the kinematics of the current pose
-    (`rigid_body.kinematics`)."""
-    if ch.fluid_geom.size == 0:
-        return jnp.zeros(ch.nv, dtype=qvel.dtype)
+def plate_forces(ch: Character, d: rigid_body.Kinematics, qvel) -> jax.Array:
+    """World forces F_g [G, 3] on the fluid plates at their centres; `d`: the kinematics of
+    the current pose (`rigid_body.kinematics`)."""
     axis, area = plate_geometry(ch)
     body = ch.mj_model.geom_bodyid[ch.fluid_geom]
     pos = d.geom_xpos[ch.fluid_geom]
     normal = d.geom_xmat[ch.fluid_geom, :, axis]  # [G, 3]: column `axis` of each geom frame
     vel = rigid_body.point_velocities(d, rigid_body.body_velocities(ch, d, qvel), pos, body)
-    force = jax.vmap(plate_force, in_axes=(0, 0, 0, None))(vel, normal, jnp.asarray(area, qvel.dtype),
-                                                           ch.spec.medium_density)
-    return rigid_body.point_forces(ch, d, pos, body, force)
+    return jax.vmap(plate_force, in_axes=(0, 0, 0, None))(vel, normal, jnp.asarray(area, qvel.dtype),
+                                                          ch.spec.medium_density)
+
+
+def generalized_force(ch: Character, d: rigid_body.Kinematics, qvel) -> jax.Array:
+    """Σ_g J_p(g)ᵀ F_g [nv] (`plate_forces`)."""
+    if ch.fluid_geom.size == 0:
+        return jnp.zeros(ch.nv, dtype=qvel.dtype)
+    body = ch.mj_model.geom_bodyid[ch.fluid_geom]
+    return rigid_body.point_forces(ch, d, d.geom_xpos[ch.fluid_geom], body, plate_forces(ch, d, qvel))

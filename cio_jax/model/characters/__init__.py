@@ -9,9 +9,10 @@ The YAML file's keys are `CharacterSpec`'s fields plus `kind`:
     contact_points:                # mappings with ContactPoint's fields
       - {name: left_toe, geom: left_foot, pos: [0.1, 0, -0.02]}
     timestep: 0.05                 # the optimisation step (s); the model's own is overridden
-    kind: walker                   # walker | swimmer: which experiment's weights and criteria
+    kind: walker                   # walker | swimmer | flyer: which experiment's weights and criteria
 
-`kind` also sets the default `goal_space` (walker: horizontal, swimmer: 3d).
+`kind` also sets the default `goal_space` (walker: horizontal, swimmer and flyer: 3d) and,
+for flyers, `max_goal_elevation_deg` (30).
 """
 
 from __future__ import annotations
@@ -50,11 +51,46 @@ SWIMMER = CharacterSpec(
     policy_frame="goal",
 )
 
-SPECS: dict[str, CharacterSpec] = {"biped": BIPED, "swimmer": SWIMMER}
+
+
+def _armed_biped(name: str) -> CharacterSpec:
+    """The biped's feet and contact points on one of the armed bipeds (biped_large,
+    biped_small, biped_wide: their MJCF files say how they differ)."""
+    return dataclasses.replace(BIPED, xml=str(_HERE / f"{name}.xml"))
+
+
+def _quadruped(name: str) -> CharacterSpec:
+    """A four-legged walker: one contact point (site) at the bottom of each foot."""
+    return CharacterSpec(
+        xml=str(_HERE / f"{name}.xml"),
+        root_joints=("root",),
+        contact_points=tuple(ContactPoint(name=f"foot_{leg}", site=f"foot_{leg}") for leg in ("fl", "fr", "hl", "hr")),
+        friction=1.0,
+        goal_space="horizontal",
+    )
+
+
+BIRD = CharacterSpec(
+    xml=str(_HERE / "bird.xml"),
+    root_joints=("root",),
+    fluid_geoms=("arm_l", "hand_l", "arm_r", "hand_r"),
+    medium_density=1.2,
+    goal_space="3d",
+    max_goal_elevation_deg=30.0,  # no goal more than 0.5 m below the start (the flyers' criterion)
+    policy_frame="goal",
+)
+
+SPECS: dict[str, CharacterSpec] = {
+    "biped": BIPED,
+    "swimmer": SWIMMER,
+    "bird": BIRD,
+    **{name: _armed_biped(name) for name in ("biped_large", "biped_small", "biped_wide")},
+    **{name: _quadruped(name) for name in ("dog", "spider")},
+}
 
 # kind of character → the experiment whose weights and criteria apply (experiments/experiment/)
-KINDS = {"walker": "biped", "swimmer": "swimmer"}
-_GOAL_SPACE = {"walker": "horizontal", "swimmer": "3d"}
+KINDS = {"walker": "biped", "swimmer": "swimmer", "flyer": "bird"}
+_GOAL_SPACE = {"walker": "horizontal", "swimmer": "3d", "flyer": "3d"}
 
 
 def is_spec_file(name: str) -> bool:
@@ -76,7 +112,7 @@ def _read_yaml(path: pathlib.Path) -> dict:
 
 
 def spec_kind(path) -> str:
-    """The `kind` of a spec file (walker or swimmer)."""
+    """The `kind` of a spec file (walker, swimmer or flyer)."""
     kind = _read_yaml(pathlib.Path(path).expanduser()).get("kind")
     if kind not in KINDS:
         raise SpecError(f"kind: must be one of {sorted(KINDS)} (which weights and criteria apply), got {kind!r}")
@@ -112,6 +148,8 @@ def load_spec_file(path) -> CharacterSpec:
             value = data[key]
             data[key] = (value,) if isinstance(value, str) else tuple(value)
     data.setdefault("goal_space", _GOAL_SPACE[kind])
+    if kind == "flyer":
+        data.setdefault("max_goal_elevation_deg", BIRD.max_goal_elevation_deg)
     return CharacterSpec(**data)
 
 

@@ -1,0 +1,5 @@
+# @package _global_
+# The swimmer's training sizes (training/swimmer.yaml).
+defaults:
+  - swimmer
+  - _self_

@@ -89,12 +89,22 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     criteria = {k: (tuple(v) if not isinstance(v, (int, float)) else v)
                 for k, v in OmegaConf.to_container(cfg.criteria).items()}
     restart_log = []
+
+    def log_restart(k, state, scale):
+        if (k + 1) % cfg.log_every == 0 or k == cfg.restart_iterations - 1:
+            print(f"[cio-optimize] restart it {k + 1:4d}/{cfg.restart_iterations}  cost mean "
+                  f"{float(np.asarray(state.cost).mean()):10.3f}  {time.perf_counter() - t_start:.1f} s", flush=True)
+
     for round_ in range(cfg.restarts if criteria else 0):
         stuck = ~np.array([metrics.passes(m, criteria) for m in metrics.batch_metrics(ch, state.x, task_data)])
         if not stuck.any() or stuck.all():
             break
-        state, report = restarts.restart_stuck(prob, ch, task_data, weights, state, stuck,
-                                               cfg.restart_iterations, cfg.mu0)
+        print(f"[cio-optimize] restart {round_ + 1}: {int(stuck.sum())} of {stuck.size} tasks fail the criteria", flush=True)
+        try:
+            state, report = restarts.restart_stuck(prob, ch, task_data, weights, state, stuck,
+                                                   cfg.restart_iterations, cfg.mu0, callback=log_restart)
+        except FloatingPointError as e:
+            raise SystemExit(f"[cio-optimize] stopped in restart {round_ + 1}: {e}") from None
         restart_log.append(report)
         print(f"[cio-optimize] restart {round_ + 1}: tasks {report['restarted']} from the trajectories of "
               f"{report['donors']}, {cfg.restart_iterations} iterations; lower cost: {report['improved']} "

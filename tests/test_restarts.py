@@ -45,7 +45,7 @@ def test_nearest_donors_by_hand():
 
 
 @pytest.fixture(scope="module")
-def solved(hopper):
+def solved(hopper):  # compiles the hopper's batched LM step: ~27 s on a cold cache, so the two tests below are slow
     ch, T = hopper, 4
     prob = problem.make_problem(ch, T)
     task = tasks.sample_tasks(ch, jax.random.PRNGKey(0), 3, distance=0.3)
@@ -53,6 +53,7 @@ def solved(hopper):
     return ch, prob, task, state
 
 
+@pytest.mark.slow
 def test_restart_keeps_others_and_takes_the_donor_solve(solved):
     ch, prob, task, state = solved
     stuck = np.array([False, True, False])
@@ -73,6 +74,7 @@ def test_restart_keeps_others_and_takes_the_donor_solve(solved):
     assert float(new.cost[1]) <= float(state.cost[1])
 
 
+@pytest.mark.slow
 def test_nothing_to_restart(solved):
     ch, prob, task, state = solved
     for stuck in (np.zeros(3, bool), np.ones(3, bool)):  # none stuck; none to learn from

@@ -51,6 +51,7 @@ if _notices.getvalue().strip():
 from cio_jax.cio.costs import CostWeights, TaskData  # noqa: E402
 from cio_jax.cio.metrics import batch_metrics, passes, summarize  # noqa: E402
 from cio_jax.cio.problem import initial_trajectories, make_problem, optimize_tasks  # noqa: E402
+from cio_jax.cio.restarts import restart_stuck  # noqa: E402
 from cio_jax.cio.tasks import sample_tasks  # noqa: E402
 from cio_jax.config.build import build_setup, load_run  # noqa: E402
 from cio_jax.config.runtime import enable_compilation_cache  # noqa: E402
@@ -64,13 +65,13 @@ from cio_jax.joint.segments import make_segments  # noqa: E402
 from cio_jax.joint.state import OuterConfig, Setup, TrainState, init_state, make_setup  # noqa: E402
 from cio_jax.joint.training import train  # noqa: E402
 from cio_jax.model.character import CharacterSpec, ContactPoint, SpecError, load_character  # noqa: E402
-from cio_jax.model.characters import BIPED, SWIMMER, spec_by_name  # noqa: E402
+from cio_jax.model.characters import BIPED, SPECS, SWIMMER, spec_by_name  # noqa: E402
 
 __all__ = [
-    "BIPED", "SWIMMER", "CharacterSpec", "ContactPoint", "CostWeights", "OuterConfig", "PolicyConfig",
+    "BIPED", "SPECS", "SWIMMER", "CharacterSpec", "ContactPoint", "CostWeights", "OuterConfig", "PolicyConfig",
     "RegressionConfig", "Setup", "SpecError", "TaskData", "TrainState", "batch_metrics", "build_setup",
     "compiled_outer_step", "enable_compilation_cache", "init_state", "initial_trajectories", "iteration_key",
     "load_character", "load_checkpoint", "load_run", "make_problem", "make_segments", "make_setup",
-    "make_test_cases", "optimize_tasks", "outer_step", "passes", "rollout_function", "rollout_metrics",
+    "make_test_cases", "optimize_tasks", "outer_step", "passes", "restart_stuck", "rollout_function", "rollout_metrics",
     "sample_tasks", "save_checkpoint", "spec_by_name", "summarize", "train",
 ]

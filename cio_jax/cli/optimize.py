@@ -95,8 +95,9 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
             print(f"[cio-optimize] restart it {k + 1:4d}/{cfg.restart_iterations}  cost mean "
                   f"{float(np.asarray(state.cost).mean()):10.3f}  {time.perf_counter() - t_start:.1f} s", flush=True)
 
+    per_task = metrics.batch_metrics(ch, state.x, task_data)
     for round_ in range(cfg.restarts if criteria else 0):
-        stuck = ~np.array([metrics.passes(m, criteria) for m in metrics.batch_metrics(ch, state.x, task_data)])
+        stuck = ~np.array([metrics.passes(m, criteria) for m in per_task])
         if not stuck.any() or stuck.all():
             break
         print(f"[cio-optimize] restart {round_ + 1}: {int(stuck.sum())} of {stuck.size} tasks fail the criteria", flush=True)
@@ -106,6 +107,8 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
         except FloatingPointError as e:
             raise SystemExit(f"[cio-optimize] stopped in restart {round_ + 1}: {e}") from None
         restart_log.append(report)
+        if report["improved"]:
+            per_task = metrics.batch_metrics(ch, state.x, task_data)
         print(f"[cio-optimize] restart {round_ + 1}: tasks {report['restarted']} from the trajectories of "
               f"{report['donors']}, {cfg.restart_iterations} iterations; lower cost: {report['improved']} "
               f"({time.perf_counter() - t_start:.1f} s)", flush=True)
@@ -117,7 +120,6 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     np.savez(out_dir / "trajectories.npz", q=np.asarray(state.x.q), f=np.asarray(state.x.f),
              r=np.asarray(state.x.r), goal=np.asarray(task_data.goal), heading=np.asarray(task_data.heading),
              q_init=np.asarray(task_data.q_init), cost=np.asarray(state.cost), dt=ch.dt)
-    per_task = metrics.batch_metrics(ch, state.x, task_data)
     for i, m in enumerate(per_task):
         m["task"] = i
         m["cost"] = float(np.asarray(state.cost)[i])

@@ -52,7 +52,6 @@ SWIMMER = CharacterSpec(
 )
 
 
-
 def _armed_biped(name: str) -> CharacterSpec:
     """The biped's feet and contact points on one of the armed bipeds (biped_large,
     biped_small, biped_wide: their MJCF files say how they differ)."""
@@ -60,14 +59,9 @@ def _armed_biped(name: str) -> CharacterSpec:
 
 
 def _quadruped(name: str) -> CharacterSpec:
-    """A four-legged walker: one contact point (site) at the bottom of each foot."""
-    return CharacterSpec(
-        xml=str(_HERE / f"{name}.xml"),
-        root_joints=("root",),
-        contact_points=tuple(ContactPoint(name=f"foot_{leg}", site=f"foot_{leg}") for leg in ("fl", "fr", "hl", "hr")),
-        friction=1.0,
-        goal_space="horizontal",
-    )
+    """A four-legged walker: the biped's settings, one contact site at the bottom of each foot."""
+    feet = tuple(ContactPoint(name=f"foot_{leg}", site=f"foot_{leg}") for leg in ("fl", "fr", "hl", "hr"))
+    return dataclasses.replace(BIPED, xml=str(_HERE / f"{name}.xml"), contact_points=feet)
 
 
 BIRD = CharacterSpec(
@@ -90,7 +84,9 @@ SPECS: dict[str, CharacterSpec] = {
 
 # kind of character → the experiment whose weights and criteria apply (experiments/experiment/)
 KINDS = {"walker": "biped", "swimmer": "swimmer", "flyer": "bird"}
-_GOAL_SPACE = {"walker": "horizontal", "swimmer": "3d", "flyer": "3d"}
+# what a spec file's kind sets unless the file says otherwise
+_KIND_DEFAULTS = {"walker": {"goal_space": "horizontal"}, "swimmer": {"goal_space": "3d"},
+                  "flyer": {"goal_space": "3d", "max_goal_elevation_deg": BIRD.max_goal_elevation_deg}}
 
 
 def is_spec_file(name: str) -> bool:
@@ -147,9 +143,8 @@ def load_spec_file(path) -> CharacterSpec:
         if data.get(key) is not None:
             value = data[key]
             data[key] = (value,) if isinstance(value, str) else tuple(value)
-    data.setdefault("goal_space", _GOAL_SPACE[kind])
-    if kind == "flyer":
-        data.setdefault("max_goal_elevation_deg", BIRD.max_goal_elevation_deg)
+    for key, value in _KIND_DEFAULTS[kind].items():
+        data.setdefault(key, value)
     return CharacterSpec(**data)
 
 

@@ -95,6 +95,7 @@ def test_step_trades_tracking_for_physics(biped, fall, step_fn):
     assert float(nxt.v_prev[2]) < -0.2
 
 
+@pytest.mark.slow  # the same MuJoCo oracle as test_step_matches_mujoco_forward_step, through replay (~1 min cold)
 def test_replay_of_the_physical_action_lands_on_mujoco(biped, fall):
     """`execute.replay` (no policy: the desired actions are given) of MuJoCo's own next
     velocity reproduces MuJoCo's forward step, as the constant-policy control step does

@@ -137,7 +137,7 @@ def test_gains_match_full_resolve(setup):
     """Converge further first (the module's X* has 40 iterations), then FD of full re-solves."""
     ch, cp, run = setup["ch"], setup["cp"], setup["run"]
     x = run(setup["x"], jnp.zeros(setup["ds"]), 0.0, 300, 1e-2)
-    a_s, _, _, _, _, s_star = setup["analysis"](x)
+    a_s, _, _, _, s_star = setup["analysis"](x)
     s_t = s_star[T_CHECK]
     cols = []
     for k in COMPONENTS:

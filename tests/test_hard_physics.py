@@ -41,7 +41,8 @@ def _free_fall_step(ch, seed=0):
     return q0, v0, start, nxt
 
 
-@pytest.mark.parametrize("name", ["biped", "swimmer"])
+# the swimmer (fluid forces through mj_step) in make test-slow: ~25 s cold on top of the biped
+@pytest.mark.parametrize("name", ["biped", pytest.param("swimmer", marks=pytest.mark.slow)])
 def test_torques_through_mj_step_reproduce_the_t1_step_in_the_air(name, request):
     ch = request.getfixturevalue(name)
     q0, v0, start, nxt = _free_fall_step(ch)

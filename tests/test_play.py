@@ -88,6 +88,7 @@ def test_goal_file_that_is_not_yaml(tmp_path):
         goals_lib.load_goal_script(tmp_path / "missing.yaml", START, True)
 
 
+@pytest.mark.slow  # compiles the soft control step (~30 s cold); the CLI test below covers cio-play
 def test_the_step_function_follows_a_moving_goal_in_soft_mode(swimmer_checkpoint):
     from cio_jax.config.build import load_run
     from cio_jax.interactive import scripted

@@ -268,6 +268,7 @@ def test_undamped_step_equals_dense_gauss_newton(setup, dense):
     assert _rel(ours / d, delta / d) < 1e-5, _rel(ours / d, delta / d)
 
 
+@pytest.mark.slow  # compiles one LM iteration with its retries (~35 s cold)
 def test_iterate_accepts_only_what_lowers_the_cost(setup, dense):
     # From x_rand the full Gauss–Newton step overshoots: dense arithmetic says the cost
     # rises, so one LM iteration with μ = 1e-12 (and its retries at a few times μ, still

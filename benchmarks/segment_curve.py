@@ -9,10 +9,11 @@ final and first-goal distances and the training tasks' success against N, and
 `<out>/curve.md` holds the table.
 
 Each point is a pair of subprocesses run one after the other (time them alone: the
-machine has 2 cores). A point whose eval.json exists is read, not rerun; a killed training
+machine has 2 cores). A point whose point.json exists is read, not rerun; a killed training
 run resumes from its checkpoint (`resume=true`), so the whole sweep can be restarted with
 the same command. Peak memory is the training processes' maximum resident set and the wall
-times theirs (`/usr/bin/time -v`, read back from each point's logs).
+times theirs (`/usr/bin/time -v`, read back from each point's logs); the median seconds of a
+plain-CIO step and of a joint step come from each run's metrics.jsonl.
 
     python benchmarks/segment_curve.py --experiment swimmer --trials 8 16 32 --out runs/curve_swimmer
 """
@@ -50,13 +51,26 @@ def _resources(log: pathlib.Path) -> tuple[list[float], float]:
     return walls, max(rss) / 2**20 if rss else float("nan")
 
 
+def _step_times(train_dir: pathlib.Path) -> dict:
+    """Median seconds of a plain-CIO outer step (coupling off) and of a joint step (coupling
+    on), from the run's metrics.jsonl: the per-step cost apart from compile and pauses."""
+    rows = [json.loads(line) for line in (train_dir / "metrics.jsonl").read_text().splitlines() if line]
+
+    def median(v):
+        v = sorted(v)
+        return (v[(len(v) - 1) // 2] + v[len(v) // 2]) / 2 if v else None
+
+    return {"warmup_step_s_median": median([r["step_s"] for r in rows if r["alpha"] == 0.0]),
+            "joint_step_s_median": median([r["step_s"] for r in rows if r["alpha"] > 0.0])}
+
+
 def point(args, k: int) -> dict:
     run = pathlib.Path(args.out) / f"trials_{k:04d}"
     train_dir, eval_dir = run / "train", run / "eval"
     run.mkdir(parents=True, exist_ok=True)
     row_path = run / "point.json"
     if row_path.is_file():
-        return json.loads(row_path.read_text())
+        return {**_step_times(train_dir), **json.loads(row_path.read_text())}
     overrides = [f"experiment={args.experiment}", f"n_trials={k}", *args.set]
     if not (train_dir / "train_summary.json").is_file():
         resume = ["resume=true"] if (train_dir / "checkpoint.msgpack").is_file() else []
@@ -86,6 +100,7 @@ def point(args, k: int) -> dict:
         "root_force_ratio": ev["root_force_ratio"], "step_ms": ev["step_ms"],
         "training_tasks_policy_success_rate": tt.get("policy_success_rate"),
         "training_tasks_policy_final_distance_median": tt.get("policy_final_distance_median"),
+        **_step_times(train_dir),
     }
     row_path.write_text(json.dumps(row, indent=1))
     return row
@@ -134,7 +149,7 @@ def table(rows: list[dict]) -> str:
     """The curve as a markdown table (docs/experiments.md §17)."""
     head = ("| segments (trials × 4) | held-out success | fall rate | final distance, median (m) | first goal at "
             "the jump (m) | joint pos. error (rad) | training tasks: policy success / final distance (m) | "
-            "train error | compile + training (s) | peak memory (GiB) |")
+            "train error | compile + training (s) | step: plain CIO / joint (s, median) | peak memory (GiB) |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         jpe = r["joint_position_error"]
@@ -144,7 +159,8 @@ def table(rows: list[dict]) -> str:
             f"{r['final_goal_distance_median']:.2f} | {r['first_goal_distance_at_switch_median']:.2f} | "
             f"{jpe['mean']:.3f} ± {jpe['std']:.3f} | {r['training_tasks_policy_success_rate']:.2f} / "
             f"{r['training_tasks_policy_final_distance_median']:.2f} | {r['train_error']:.3f} | "
-            f"{r['compile_s']:.0f} + {r['train_s']:.0f} | {r['train_peak_rss_gib']:.1f} |")
+            f"{r['compile_s']:.0f} + {r['train_s']:.0f} | {r['warmup_step_s_median']:.2f} / "
+            f"{r['joint_step_s_median']:.2f} | {r['train_peak_rss_gib']:.1f} |")
     return "\n".join(lines) + "\n"
 
 

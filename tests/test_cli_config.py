@@ -48,7 +48,6 @@ def test_schema_defaults_are_the_library_defaults():
     ("outer.order=parallel", "order: must be 'sequential' or 'simultaneous'"),
     ("regression.batch_size=0", "regression.batch_size"),
     ("regression.epochs=0", "regression.epochs"),
-    ("regression.max_minibatches=0", "regression.max_minibatches"),
     ("weights.scuff=-1", "weights.scuff: must be a finite number >= 0"),
     ("+weights.wings=1", "weights: unknown field(s) ['wings']"),
     ("execution.iterations=0", "execution.iterations"),

@@ -63,16 +63,3 @@ def test_epochs_equal_repeated_sweeps():
     import pytest
     with pytest.raises(ValueError, match="regression.epochs"):
         regression.RegressionConfig(epochs=0).validate()
-
-
-def test_minibatches_grow_past_max_minibatches():
-    """B = batch_size up to 20 × 64 samples (N = 32 segments of 40 steps: every run up to
-    that size is unchanged), then ⌈M / 20⌉, so the Adam steps per epoch stay at 20."""
-    cfg = regression.RegressionConfig()
-    assert regression.minibatches(cfg, 1280) == (64, 20)
-    assert regression.minibatches(cfg, 640) == (64, 10)
-    assert regression.minibatches(cfg, 5120) == (256, 20)
-    assert regression.minibatches(cfg, 20480) == (1024, 20)
-    assert regression.minibatches(cfg, 1281) == (65, 19)  # ⌈1281 / 20⌉ = 65: ⌊1281 / 65⌋ = 19
-    assert regression.minibatches(cfg, 30) == (30, 1)
-    assert regression.minibatches(regression.RegressionConfig(max_minibatches=10**9), 20480) == (64, 320)

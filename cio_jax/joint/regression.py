@@ -2,8 +2,7 @@
 
 Samples i = (task, t) of the optimised trajectories, with the sensor noise ε frozen for
 the pass: input s_i + ε_i, target a_i + a_s,i ε_i. `epochs` sweeps of minibatch SGD, each
-over a fresh random permutation of all M samples (⌊M / B⌋ minibatches of size B, B grown
-with M past `max_minibatches` minibatches: `minibatches`), on
+over a fresh random permutation of all M samples (⌊M / B⌋ minibatches of size B), on
 
     L(θ) = α/2 · mean_i ‖(a_i + a_s,i ε_i) − π_θ(s_i + ε_i; γ_i)‖² + η/2 ‖θ − θ̄‖²
 
@@ -34,25 +33,12 @@ class RegressionConfig:
     learning_rate: float = 1e-4  # 1e-3 jitters a 3×250 net: one pass raised the error (README)
     batch_size: int = 64
     epochs: int = 20  # sweeps over all samples per outer step (noise ε frozen across them)
-    # At most this many minibatches per epoch: past M = 20 × 64 samples (N = 32 segments of
-    # 40 steps) each minibatch grows to ⌈M / 20⌉, so the network takes the same number of
-    # Adam steps per outer step at any N. With the batch fixed at 64, 512 segments made it
-    # 16× as many and the joint phase diverged (docs/experiments.md §17).
-    max_minibatches: int = 20
 
     def validate(self) -> RegressionConfig:
         positive("regression.learning_rate", self.learning_rate)
         at_least("regression.batch_size", self.batch_size, 1)
         at_least("regression.epochs", self.epochs, 1)
-        at_least("regression.max_minibatches", self.max_minibatches, 1)
         return self
-
-
-def minibatches(config: RegressionConfig, m: int) -> tuple[int, int]:
-    """(minibatch size B, minibatches per epoch ⌊m / B⌋) for m samples: B is
-    `batch_size`, raised to ⌈m / max_minibatches⌉ for large m, and at most m."""
-    batch = min(max(config.batch_size, -(-m // config.max_minibatches)), m)
-    return batch, m // batch
 
 
 class Samples(NamedTuple):
@@ -100,7 +86,8 @@ def regression_pass(pconfig: policy_lib.PolicyConfig, rconfig: RegressionConfig,
                     opt_state, samples: Samples, key, alpha, eta) -> PassResult:
     """`rconfig.epochs` epochs of minibatch SGD over `samples` (jit-able; sizes static)."""
     m = samples.inputs.shape[0]
-    batch, n_batches = minibatches(rconfig, m)
+    batch = min(rconfig.batch_size, m)
+    n_batches = m // batch
     k_perm, k_noise = jax.random.split(key)
     perm_keys = jax.random.split(k_perm, rconfig.epochs)
     perm = jax.vmap(lambda k: jax.random.permutation(k, m)[: n_batches * batch])(perm_keys)

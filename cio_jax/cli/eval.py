@@ -63,6 +63,13 @@ def _plot(train_rows, curve, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
+def finite_median(v) -> float | None:
+    """Median over the finite values of `v` (None if there are none): a rollout that became
+    non-finite is counted apart (`training_tasks.diverged`) and fails, it does not poison the median."""
+    v = np.asarray(v, dtype=float)
+    return float(np.median(v[np.isfinite(v)])) if np.isfinite(v).any() else None
+
+
 def _training_tasks(setup, ecfg, state, success_radius: float, fall_ratio: float) -> dict:
     """The training segments executed by the policy, by replaying their own actions and by
     that replay through the feedback gains (`evaluate.training_task_check`), summarised."""
@@ -71,23 +78,33 @@ def _training_tasks(setup, ecfg, state, success_radius: float, fall_ratio: float
     check = evaluate.training_task_check(setup, ecfg, state)
     horizon = setup.config.horizon
     drift_steps = [k for k in (5, 10, 20, 40) if k <= horizon]
+    median = finite_median
+
+    diverged = {name: ~np.isfinite(getattr(check, f"{name}_final_distance"))
+                for name in ("policy", "replay", "feedback")}
+    for name, bad in diverged.items():
+        if bad.any():
+            print(f"[cio-eval] warning: {name} executions of training segments {np.flatnonzero(bad).tolist()} "
+                  "became non-finite (counted as failures; medians over the others)", flush=True)
     training_tasks = {
         "n": int(check.policy_final_distance.shape[0]),
-        "trajectory_final_distance_median": float(np.median(check.trajectory_final_distance)),
-        "policy_final_distance_median": float(np.median(check.policy_final_distance)),
-        "replay_final_distance_median": float(np.median(check.replay_final_distance)),
+        "trajectory_final_distance_median": median(check.trajectory_final_distance),
+        "policy_final_distance_median": median(check.policy_final_distance),
+        "replay_final_distance_median": median(check.replay_final_distance),
         "policy_success_rate": float(np.mean(check.policy_final_distance <= success_radius)),
-        "policy_drift_median": {str(k): float(np.median(check.policy_drift[:, k])) for k in drift_steps},
-        "replay_drift_median": {str(k): float(np.median(check.replay_drift[:, k])) for k in drift_steps},
-        "feedback_final_distance_median": float(np.median(check.feedback_final_distance)),
-        "feedback_drift_median": {str(k): float(np.median(check.feedback_drift[:, k])) for k in drift_steps},
+        "policy_drift_median": {str(k): median(check.policy_drift[:, k]) for k in drift_steps},
+        "replay_drift_median": {str(k): median(check.replay_drift[:, k]) for k in drift_steps},
+        "feedback_final_distance_median": median(check.feedback_final_distance),
+        "feedback_drift_median": {str(k): median(check.feedback_drift[:, k]) for k in drift_steps},
+        "diverged": {name: int(bad.sum()) for name, bad in diverged.items()},
         "fall_rate": ({k: float(np.mean(v < fall_ratio)) for k, v in check.min_height_ratio.items()}
                       if setup.ch.spec.goal_space == "horizontal" else None),
     }
-    print(f"[cio-eval] training tasks: final distance median {training_tasks['policy_final_distance_median']:.3f} m "
-          f"with the policy, {training_tasks['replay_final_distance_median']:.3f} m replaying the optimised "
-          f"actions ({training_tasks['feedback_final_distance_median']:.3f} m with the feedback gains), "
-          f"{training_tasks['trajectory_final_distance_median']:.3f} m for the trajectories; falls "
+    m = {k: "—" if v is None else f"{v:.3f}" for k, v in training_tasks.items() if k.endswith("distance_median")}
+    print(f"[cio-eval] training tasks: final distance median {m['policy_final_distance_median']} m "
+          f"with the policy, {m['replay_final_distance_median']} m replaying the optimised "
+          f"actions ({m['feedback_final_distance_median']} m with the feedback gains), "
+          f"{m['trajectory_final_distance_median']} m for the trajectories; falls "
           f"{training_tasks['fall_rate']}", flush=True)
     return training_tasks
 

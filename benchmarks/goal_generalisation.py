@@ -6,7 +6,8 @@ the policy alone drives the character for one horizon T toward goals at an angle
 checkpoint's last step if `outer.goal_sweep` turned it, rotated about a random axis
 perpendicular to it, same distance), and toward uniformly random goals.
 Reported per offset: the median final distance to the goal and the fraction within
-`--radius` m. Offset 0 is the trials' own goals; a policy that generalises degrades
+`--radius` m (a rollout that became non-finite fails, is counted in `diverged` and left out
+of the median). Offset 0 is the trials' own goals; a policy that generalises degrades
 slowly with the offset, one that memorised its trials falls to the random-goal level
 within a few degrees. Prints one line per row and writes JSON.
 
@@ -50,6 +51,7 @@ def main():
     import jax.numpy as jnp
     import numpy as np
 
+    from cio_jax.cli.eval import finite_median  # a rollout that became non-finite fails and is counted apart
     from cio_jax.evaluation import evaluate
     from cio_jax.joint import segments
 
@@ -82,8 +84,8 @@ def main():
     for noise in args.joint_noise:
         for deg in args.offsets:
             d = final_distance(rotated(np.tile(trial_dirs, (args.repeats, 1)), np.deg2rad(deg), rng), noise)
-            rows.append({"joint_noise": noise, "offset_deg": deg, "n": int(d.size),
-                         "final_distance_median": float(np.median(d)), "success_rate": float(np.mean(d <= args.radius))})
+            rows.append({"joint_noise": noise, "offset_deg": deg, "n": int(d.size), "diverged": int((~np.isfinite(d)).sum()),
+                         "final_distance_median": finite_median(d), "success_rate": float(np.mean(d <= args.radius))})
             print(f"joint noise {noise:.2f} rad, {deg:5.1f}° from a trial goal: final distance median "
                   f"{rows[-1]['final_distance_median']:.3f} m, within {args.radius} m {rows[-1]['success_rate']:.2f}",
                   flush=True)
@@ -92,7 +94,7 @@ def main():
         v[:, 2] = 0.0
     v *= cfg.distance / np.linalg.norm(v, axis=1, keepdims=True)
     d = final_distance(v, 0.0)
-    random_row = {"n": int(d.size), "final_distance_median": float(np.median(d)),
+    random_row = {"n": int(d.size), "diverged": int((~np.isfinite(d)).sum()), "final_distance_median": finite_median(d),
                   "success_rate": float(np.mean(d <= args.radius))}
     print(f"random goals: final distance median {random_row['final_distance_median']:.3f} m, within "
           f"{args.radius} m {random_row['success_rate']:.2f}", flush=True)

@@ -51,7 +51,6 @@ def main():
     import jax.numpy as jnp
     import numpy as np
 
-    from cio_jax.cli.eval import finite_median  # a rollout that became non-finite fails and is counted apart
     from cio_jax.evaluation import evaluate
     from cio_jax.joint import segments
 
@@ -80,12 +79,15 @@ def main():
         root = evaluate.root_positions(ch, np.asarray(ro.q))[:, -1]
         return np.linalg.norm(root[:, :axes] - goal[:, :axes], axis=1)
 
+    def summary(d):
+        return {"n": int(d.size), "diverged": int((~np.isfinite(d)).sum()),
+                "final_distance_median": evaluate.finite_median(d), "success_rate": float(np.mean(d <= args.radius))}
+
     rows = []
     for noise in args.joint_noise:
         for deg in args.offsets:
             d = final_distance(rotated(np.tile(trial_dirs, (args.repeats, 1)), np.deg2rad(deg), rng), noise)
-            rows.append({"joint_noise": noise, "offset_deg": deg, "n": int(d.size), "diverged": int((~np.isfinite(d)).sum()),
-                         "final_distance_median": finite_median(d), "success_rate": float(np.mean(d <= args.radius))})
+            rows.append({"joint_noise": noise, "offset_deg": deg, **summary(d)})
             print(f"joint noise {noise:.2f} rad, {deg:5.1f}° from a trial goal: final distance median "
                   f"{rows[-1]['final_distance_median']:.3f} m, within {args.radius} m {rows[-1]['success_rate']:.2f}",
                   flush=True)
@@ -94,8 +96,7 @@ def main():
         v[:, 2] = 0.0
     v *= cfg.distance / np.linalg.norm(v, axis=1, keepdims=True)
     d = final_distance(v, 0.0)
-    random_row = {"n": int(d.size), "diverged": int((~np.isfinite(d)).sum()), "final_distance_median": finite_median(d),
-                  "success_rate": float(np.mean(d <= args.radius))}
+    random_row = summary(d)
     print(f"random goals: final distance median {random_row['final_distance_median']:.3f} m, within "
           f"{args.radius} m {random_row['success_rate']:.2f}", flush=True)
     result = {"checkpoint": args.checkpoint, "n_trials": int(len(trial)), "horizon": T, "radius": args.radius,

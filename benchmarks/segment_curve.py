@@ -24,6 +24,7 @@ import argparse
 import json
 import pathlib
 import re
+import statistics
 import subprocess
 import sys
 
@@ -57,8 +58,7 @@ def _step_times(train_dir: pathlib.Path) -> dict:
     rows = [json.loads(line) for line in (train_dir / "metrics.jsonl").read_text().splitlines() if line]
 
     def median(v):
-        v = sorted(v)
-        return (v[(len(v) - 1) // 2] + v[len(v) // 2]) / 2 if v else None
+        return statistics.median(v) if v else None
 
     return {"warmup_step_s_median": median([r["step_s"] for r in rows if r["alpha"] == 0.0]),
             "joint_step_s_median": median([r["step_s"] for r in rows if r["alpha"] > 0.0])}

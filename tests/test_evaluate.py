@@ -90,8 +90,7 @@ def test_reference_cache_solves_once_per_case_set(swimmer, tmp_path, monkeypatch
 def test_training_task_medians_skip_non_finite_rollouts():
     """cio-eval's training-task summary: a diverged (NaN / inf) execution is left out of the
     median (it is counted apart and fails), so eval.json stays valid JSON."""
-    from cio_jax.cli.eval import finite_median
-
+    finite_median = evaluate.finite_median
     assert finite_median([0.3, np.nan, 0.1, np.inf, 0.2]) == pytest.approx(0.2)
     assert finite_median([np.nan, np.nan]) is None
     assert finite_median(np.array([[1.0, 2.0], [3.0, 4.0]])) == pytest.approx(2.5)

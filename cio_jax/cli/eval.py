@@ -63,13 +63,6 @@ def _plot(train_rows, curve, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
-def finite_median(v) -> float | None:
-    """Median over the finite values of `v` (None if there are none): a rollout that became
-    non-finite is counted apart (`training_tasks.diverged`) and fails, it does not poison the median."""
-    v = np.asarray(v, dtype=float)
-    return float(np.median(v[np.isfinite(v)])) if np.isfinite(v).any() else None
-
-
 def _training_tasks(setup, ecfg, state, success_radius: float, fall_ratio: float) -> dict:
     """The training segments executed by the policy, by replaying their own actions and by
     that replay through the feedback gains (`evaluate.training_task_check`), summarised."""
@@ -78,8 +71,7 @@ def _training_tasks(setup, ecfg, state, success_radius: float, fall_ratio: float
     check = evaluate.training_task_check(setup, ecfg, state)
     horizon = setup.config.horizon
     drift_steps = [k for k in (5, 10, 20, 40) if k <= horizon]
-    median = finite_median
-
+    median = evaluate.finite_median
     diverged = {name: ~np.isfinite(getattr(check, f"{name}_final_distance"))
                 for name in ("policy", "replay", "feedback")}
     for name, bad in diverged.items():

@@ -106,6 +106,13 @@ def rollout_function(ch: Character, pconfig, econfig, n_memory: int):
     return jax.jit(jax.vmap(one, in_axes=(None, None, 0, 0, 0)))
 
 
+def finite_median(v) -> float | None:
+    """Median over the finite values of `v` (None if there are none): a rollout that became
+    non-finite fails and is counted apart; it does not poison the median."""
+    v = np.asarray(v, dtype=float)
+    return float(np.median(v[np.isfinite(v)])) if np.isfinite(v).any() else None
+
+
 def rollout_metrics(ch: Character, ro: execute.Rollout, cases: TestCases, success_radius: float = 0.2,
                     fall_ratio: float = 0.7) -> RolloutMetrics:
     root = root_positions(ch, ro.q)

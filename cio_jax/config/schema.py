@@ -87,6 +87,8 @@ class ExperimentalSettings:
     """Parts of `cio_jax.experimental` (not the paper's)."""
 
     goal_tangents: float = 0.0  # σ_g > 0 (m): also learn every task moved to a random nearby goal; 0 = off
+    replanned_branches: int = 0  # b_max >= 1: also learn re-planning from the policy's own states after 1..b_max steps; 0 = off
+    replanned_iterations: int = 3  # LM iterations of each such re-plan
 
 
 @dataclasses.dataclass

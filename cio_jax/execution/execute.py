@@ -165,23 +165,28 @@ def visited_states(ch: Character, pconfig, econfig, weights, pol, start: ExecSta
 
 
 def replay(ch: Character, econfig: ExecConfig, weights: CostWeights, start: ExecState, actions, goal,
-           heading, feedback=None) -> Rollout:
+           heading, feedback=None, kick=None) -> Rollout:
     """Execute a fixed sequence of desired actions [K, da] from `start` (no policy): with
     the actions of an optimised trajectory this measures how faithfully the T = 1
     execution reproduces it (soft physics in the optimiser vs. physics-first execution).
 
     `feedback = (states [K, ds], gains [K, da, ds])`: closed loop about the trajectory,
     a_des = ā^k + a_s^k (s^k − s̄^k) with the sensed s^k — what the optimal feedback gains
-    alone make of an unstable open-loop replay (a walker's balance)."""
+    alone make of an unstable open-loop replay (a walker's balance).
+
+    `kick = (step k, Δv [nv])`: a disturbance, Δv added to the incoming velocity at step k."""
     def body(state, step):
-        a_des = step[0]
+        k, a_des = step[0], step[1]
+        if kick is not None:
+            state = state._replace(v_prev=state.v_prev + jnp.where(k == kick[0], 1.0, 0.0) * kick[1])
         if feedback is not None:
             s = observation.observe(ch, state.q, state.r, state.v_prev, state.f_prev, goal, heading)
-            a_des = a_des + step[2] @ (s - step[1])
+            a_des = a_des + step[3] @ (s - step[2])
         nxt, info = track_step(ch, econfig, weights, state, a_des, goal, heading)
         return nxt, (nxt.q, info)
 
-    steps = (actions,) if feedback is None else (actions, *feedback)
+    index = jnp.arange(actions.shape[0])
+    steps = (index, actions) if feedback is None else (index, actions, *feedback)
     _, (qs, info) = jax.lax.scan(body, start, steps)
     return Rollout(q=jnp.concatenate([start.q[None], qs]), info=info)
 

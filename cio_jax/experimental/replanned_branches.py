@@ -1,8 +1,9 @@
 """Re-planned branches: the policy's own states, labelled by re-planning (ours, DAgger-like).
 
 The feedback ladder (benchmarks/feedback_ladder.py, docs/experiments.md §20) found that
-re-planning at every control step holds the swimmer's training segments in the T = 1
-execution while no linear law ā + a_s (s − s̄) around the trajectory does. So the network
+re-planning at every control step holds the swimmer's and the biped's training segments
+in the T = 1 execution (the biped with 10 LM iterations per re-plan, not 1–3) while no
+linear law ā + a_s (s − s̄) around the trajectory does. So the network
 is shown what re-planning does from the states it reaches itself:
 
     every fitted outer step, for every segment i:

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from cio_jax import solver
-from cio_jax.cio import problem, tasks
+from cio_jax.cio import tasks
 from cio_jax.cio.costs import CostParams, CostWeights
 from cio_jax.joint import coupling, replanning
 from cio_jax.linalg import banded
@@ -37,14 +37,16 @@ def case(hopper):
     cp = CostParams(task, CostWeights(), jnp.asarray(1.0))
     ptask = coupling.PolicyTask(v_prev=jnp.zeros(ch.nv), f_prev=jnp.zeros((ch.n_contacts, 3)), r_init=jnp.zeros(NR))
     pinned, free = replanning.make_problem(ch, T, NR)
+    replan = jax.jit(lambda x, p, t, k: replanning.replan(pinned, x, p, t, k).x)  # one compile for every call
     x0 = trajectory.standing(ch, task.q_init, T, NR)
-    x = jax.jit(lambda x: solver.solve(problem.make_problem(ch, T, NR), x, cp, 200).x)(x0)
+    # the trajectory: re-planning from step 0 is CIO from rest with the initial pose pinned
+    x = replan(x0, replanning.PinParams(cp, ptask, x0, *replanning.pin_weights(T + 1, 0)), 0, 200)
     x = x._replace(r=x.r + 0.01 * jnp.arange(T + 1)[:, None])  # memory that moves
     p = replanning.PinParams(cp, ptask, x, *replanning.pin_weights(T + 1, T_CHECK))
-    x_star = jax.jit(lambda x: replanning.replan(pinned, x, p, T_CHECK, 300).x)(x)
+    x_star = replan(x, p, T_CHECK, 300)
     p = p._replace(target=x_star)
     gains = jax.jit(lambda x: replanning.replanning_gains(free, ch, x, p))(x_star)
-    return ch, pinned, free, x, x_star, p, gains
+    return ch, replan, free, x, x_star, p, gains
 
 
 def _pinned_jacobian(free, ch, x, p, t):
@@ -55,12 +57,13 @@ def _pinned_jacobian(free, ch, x, p, t):
 def test_gains_equal_dense_elimination(case):
     ch, _, free, _, x_star, p, gains = case
     n, nv, nf = free.tangent_size, ch.nv, 3 * ch.n_contacts
-    lin = solver.linearize(free, x_star, p)
+    lin = jax.jit(lambda x: solver.linearize(free, x, p))(x_star)  # eager, it took 3 minutes
+    window_jacobian = jax.jit(lambda x, t: _pinned_jacobian(free, ch, x, p, t), static_argnums=1)
     h = banded.to_dense(lin.hessian) + 1e-8 * jnp.eye((T + 1) * n)
     for t in (1, T_CHECK, T - 1):
         free_idx = np.array([t * n + nv + i for i in range(nf)] + list(range((t + 1) * n, (T + 1) * n)))
         pin_idx = np.setdiff1d(np.arange((T + 1) * n), free_idx)
-        jac = _pinned_jacobian(free, ch, x_star, p, t)
+        jac = window_jacobian(x_star, t)
         ds = jac.shape[0] - gains.shape[1]
         m = jnp.linalg.pinv(jac[:ds, :2].reshape(ds, 2 * n))
         dx = jnp.zeros(((T + 1) * n, ds)).at[(t - 1) * n:(t + 1) * n].set(m)
@@ -72,7 +75,7 @@ def test_gains_equal_dense_elimination(case):
 
 @pytest.mark.slow  # 200-iteration re-solves: ~2 min of compile and run on 2 cores
 def test_gains_against_finite_difference_replanning(case):
-    ch, pinned, free, _, x_star, p, gains = case
+    ch, replan, free, _, x_star, p, gains = case
     n = free.tangent_size
     t = T_CHECK
     jac = _pinned_jacobian(free, ch, x_star, p, t)
@@ -84,10 +87,7 @@ def test_gains_against_finite_difference_replanning(case):
         steps = [trajectory.retract(ch, jax.tree.map(lambda a: a[k], x_star), d[i * n:(i + 1) * n])
                  for i, k in enumerate((t - 1, t))]
         tgt = jax.tree.map(lambda a, b, c: a.at[t - 1].set(b).at[t].set(c), x_star, *steps)
-        st = replanning.replan(pinned, tgt, p._replace(target=tgt), t, 200)
-        return replanning.action_at(ch, st.x, t, p.cost.task.heading)
-
-    action = jax.jit(action)
+        return replanning.action_at(ch, replan(tgt, p._replace(target=tgt), t, 200), t, p.cost.task.heading)
     rng = np.random.default_rng(0)
     for _ in range(3):
         e = rng.normal(size=ds)
@@ -98,10 +98,10 @@ def test_gains_against_finite_difference_replanning(case):
 
 
 def test_pin_holds_and_optimum_is_a_fixed_point(case):
-    ch, pinned, _, _, x_star, p, _ = case
+    ch, replan, _, _, x_star, p, _ = case
     t = T_CHECK
     # the pinned entries stay; from the re-planned optimum more iterations move nothing
-    again = jax.jit(lambda x: replanning.replan(pinned, x, p, t, 20).x)(x_star)
+    again = replan(x_star, p, t, 20)
     pinned_moved = float(jnp.abs(again.q[:t + 1] - x_star.q[:t + 1]).max())
     free_moved = float(jnp.abs(again.q[t + 1:] - x_star.q[t + 1:]).max())
     print(f"pinned poses moved {pinned_moved:.2e}, free poses {free_moved:.2e}")

@@ -117,13 +117,13 @@ def pinned_start(x: Trajectory, target: Trajectory, t) -> Trajectory:
     return Trajectory(q=before(x.q, target.q, k <= t), f=before(x.f, target.f, k < t), r=before(x.r, target.r, k <= t))
 
 
-def replan(pinned: solver.BandedLeastSquares, x, params: PinParams, t, iterations: int, mu0: float = 1e-2):
+def replan(pinned: solver.BandedLeastSquares, x, params: PinParams, t, iterations, mu0: float = 1e-2):
     """`iterations` LM iterations of one segment's re-planning problem from x (its pinned
-    entries first set to the target). Returns the SolverState."""
+    entries first set to the target). Returns the SolverState. `t` and `iterations` may be
+    traced: one compiled re-plan serves every step and every iteration count."""
     x = pinned_start(x, params.target, t)
     st = solver.init(pinned, x, params, mu0)
-    st, _ = jax.lax.scan(lambda s, _: (solver.iterate(pinned, s, params), None), st, None, length=iterations)
-    return st
+    return jax.lax.fori_loop(0, iterations, lambda _, s: solver.iterate(pinned, s, params), st)
 
 
 def action_at(ch: Character, x: Trajectory, t, heading) -> jax.Array:

@@ -7,10 +7,7 @@ uninterrupted run (same compiled function, keys from fold_in(seed, k)); branched
 segments start on their parent's trajectory; the coupling switches on after warm-up.
 """
 
-import dataclasses
-
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -167,18 +164,3 @@ def test_fit_warmup_skips_the_early_fit(setup, uninterrupted):
     assert outer.fit_start(setup["setup"].config) == 1
     with pytest.raises(ValueError, match="fit_warmup"):
         dataclasses.replace(setup["setup"].config, fit_warmup=0).validate()
-
-
-def test_noise_in_normalised_units(setup):
-    """`noise_units="normalised"`: the same draw as "raw", scaled per input component by
-    the network's normaliser σ_s (exact); an unknown unit names the field."""
-    s, state = setup["setup"], setup["state0"]
-    std = jnp.linspace(0.5, 2.0, s.sizes[0]).astype(state.policy.norm.s_std.dtype)
-    state = state._replace(policy=state.policy._replace(norm=state.policy.norm._replace(s_std=std)))
-    scaled = dataclasses.replace(s, config=dataclasses.replace(s.config, noise_units="normalised"))
-    key = jax.random.PRNGKey(5)
-    raw = outer.task_params(s, state, key, 10.0).noise
-    normalised = outer.task_params(scaled, state, key, 10.0).noise
-    np.testing.assert_allclose(normalised, raw * std.astype(raw.dtype), rtol=1e-15)
-    with pytest.raises(ValueError, match="noise_units"):
-        dataclasses.replace(s.config, noise_units="percent").validate()

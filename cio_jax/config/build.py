@@ -63,7 +63,6 @@ def build_setup(cfg):
     from cio_jax.config.checks import at_least
     from cio_jax.execution import execute
     from cio_jax.experimental.goal_tangents import GoalTangents
-    from cio_jax.experimental.replanned_branches import ReplannedBranches
     from cio_jax.joint import outer, policy, regression, segments
     from cio_jax.model.character import load_character
     from cio_jax.model.characters import spec_by_name
@@ -87,10 +86,6 @@ def build_setup(cfg):
         ecfg = execute.ExecConfig(**_plain(cfg.execution)).validate()
         sigma = float(OmegaConf.select(cfg, "experimental.goal_tangents", default=0.0) or 0.0)
         sources = (GoalTangents(sigma),) if sigma else ()
-        branches = int(OmegaConf.select(cfg, "experimental.replanned_branches", default=0) or 0)
-        if branches:
-            iterations = int(OmegaConf.select(cfg, "experimental.replanned_iterations", default=3))
-            sources += (ReplannedBranches(branches, iterations),)
         segs = segments.make_segments(ch, jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1), cfg.n_trials,
                                       cfg.n_branches, cfg.horizon, cfg.distance, cfg.max_heading_offset_deg)
         setup = outer.make_setup(ch, ocfg, segs, weights, ecfg, sources)

@@ -36,7 +36,9 @@ OUTER_TOP_LEVEL = ("horizon", "continuation_start", "continuation_ramp", "policy
 REMOVED = {
     **{f"outer.{k}": "removed (measured no benefit; docs/experiments.md)" for k in (
         "mirror", "alpha_ramp", "alpha_ramp_start", "policy_branch_steps", "goal_sweep", "goal_sweep_start",
-        "replay", "causal_gains", "goal_tangent_draws", "goal_tangent_derivative")},
+        "replay", "causal_gains", "goal_tangent_draws", "goal_tangent_derivative", "noise_units")},
+    **{f"experimental.{k}": "removed (no benefit measured; docs/experiments.md §20)" for k in (
+        "replanned_branches", "replanned_iterations")},
     "outer.goal_tangents": "moved to experimental.goal_tangents=<sigma m>",
 }
 
@@ -87,8 +89,6 @@ class ExperimentalSettings:
     """Parts of `cio_jax.experimental` (not the paper's)."""
 
     goal_tangents: float = 0.0  # σ_g > 0 (m): also learn every task moved to a random nearby goal; 0 = off
-    replanned_branches: int = 0  # b_max >= 1: also learn re-planning from the policy's own states after 1..b_max steps; 0 = off
-    replanned_iterations: int = 3  # LM iterations of each such re-plan
 
 
 @dataclasses.dataclass

@@ -3,8 +3,7 @@
     outer_step(setup, state, key) -> (state, metrics)
 
     1. initial states and goals of every segment from the current trajectories X̄
-       (`segments.initial_states`), sensor noise ε [N, T, ds] ~ N(0, σ_ε²) (`noise_units`
-       "normalised": N(0, σ_ε² diag(σ_s)²), σ_s the network's input normaliser)
+       (`segments.initial_states`), sensor noise ε [N, T, ds] ~ N(0, σ_ε²)
     2. `to_iterations` Levenberg–Marquardt iterations of every task's augmented problem
        (CIO + √α((a + a_s ε) − π_θ̄(s + ε)) + √η(X ⊖ X̄)), vmapped over the N tasks
        and split over the devices (`devices.over_tasks`, as are the linearisations and gains)
@@ -74,8 +73,6 @@ def task_params(setup: Setup, state: TrainState, key, alpha) -> coupling.Couplin
     dtype = state.mu.dtype
     tasks, ptask = segments_lib.initial_states(ch, setup.segments, state.x, cfg.n_memory, dtype)
     noise = cfg.sensor_noise * jax.random.normal(key, (n, cfg.horizon, ds), dtype)
-    if cfg.noise_units == "normalised":  # per input component, in the network's units σ_s
-        noise = noise * state.policy.norm.s_std.astype(dtype)
     lm_iteration = state.iteration * cfg.to_iterations
     scale = jnp.asarray(problem_lib.continuation(lm_iteration, cfg.continuation_start, cfg.continuation_ramp), dtype)
     return coupling.CouplingParams(

@@ -30,8 +30,6 @@ from cio_jax.joint.segments import Segments
 from cio_jax.model.character import Character
 from cio_jax.model.trajectory import Trajectory
 
-NOISE_UNITS = ("raw", "normalised")
-
 
 @dataclasses.dataclass(frozen=True)
 class OuterConfig:
@@ -42,7 +40,6 @@ class OuterConfig:
     alpha: float = 10.0  # coupling weight α
     eta: float = 1e-2  # proximal weight η
     sensor_noise: float = 1e-2  # σ_ε
-    noise_units: str = "raw"  # σ_ε in the units of s ("raw", the paper's) or of the network's normaliser σ_s ("normalised")
     lam: float = 1e2  # λ of the feedback gains
     joint: bool = True  # False: ablation no_joint (trajectories never see the policy)
     use_gains: bool = True  # False: ablation no_gains (a_s = 0)
@@ -67,7 +64,6 @@ class OuterConfig:
         if self.fit_warmup is not None:
             at_least("fit_warmup", self.fit_warmup, 1, "null (fit in every warm-up step) or ")
         in_choices("order", self.order, ("sequential", "simultaneous"))
-        in_choices("noise_units", self.noise_units, NOISE_UNITS)
         self.policy.validate()
         self.regression.validate()
         return self

@@ -48,6 +48,7 @@ from cio_jax.cio import problem as problem_lib
 from cio_jax.cio.costs import CostParams
 from cio_jax.execution import execute
 from cio_jax.joint import coupling, observation
+from cio_jax.joint import gains as gains_lib
 from cio_jax.linalg import banded
 from cio_jax.model import configuration
 from cio_jax.model.character import Character
@@ -197,14 +198,7 @@ def replanning_gains(free: solver.BandedLeastSquares, ch: Character, x: Trajecto
     return jax.vmap(one)(jnp.arange(T), jacs)
 
 
-def _window_jacobian(problem, ch, window, start, params, first):
-    def fn(w, _s, p):
-        s, a = observation.window_state_action(ch, w, coupling.context(p), first)
-        return jnp.concatenate([s, a])
-
-    term = solver.WindowTerm("state_action", 2 if first else 3, (0,), fn)
-    _, jac = solver.window_jacobian(problem, term, window, jnp.asarray(start), params)
-    return jac
+_window_jacobian = gains_lib._state_action_jacobians  # (s, a) Jacobians on a window [ds + da, w, n]
 
 
 # --------------------------------------------------------------------------- MPC

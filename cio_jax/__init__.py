@@ -37,41 +37,51 @@ _os.environ["XLA_FLAGS"] = _devices.xla_flags_with_host_devices(_os.environ.get(
 
 __version__ = "0.2.0"
 
-# MJX prints optional-backend notices ("Failed to import warp") when imported: keep them off
-# the terminal, in the `mujoco` logger (the CLI writes it to <run dir>/libraries.log).
-import contextlib as _contextlib  # noqa: E402
-import io as _io  # noqa: E402
-import logging as _logging  # noqa: E402
+# The public API, loaded on first use (module `__getattr__`, PEP 562): `import cio_jax` and
+# `import cio_jax.linalg.banded` load only what they need, not every stage of the method.
+# (MJX's optional-backend notices, printed when it is imported, are caught where it is:
+# `model/character.py`.)
+_PUBLIC = {
+    "CostWeights": "cio_jax.cio.costs", "TaskData": "cio_jax.cio.costs",
+    "batch_metrics": "cio_jax.cio.metrics", "passes": "cio_jax.cio.metrics", "summarize": "cio_jax.cio.metrics",
+    "initial_trajectories": "cio_jax.cio.problem", "make_problem": "cio_jax.cio.problem",
+    "optimize_tasks": "cio_jax.cio.problem",
+    "restart_rounds": "cio_jax.cio.restarts", "restart_stuck": "cio_jax.cio.restarts",
+    "sample_tasks": "cio_jax.cio.tasks",
+    "build_setup": "cio_jax.config.build", "load_run": "cio_jax.config.build",
+    "enable_compilation_cache": "cio_jax.config.runtime",
+    "make_test_cases": "cio_jax.evaluation.evaluate", "rollout_function": "cio_jax.evaluation.evaluate",
+    "rollout_metrics": "cio_jax.evaluation.evaluate",
+    "load_checkpoint": ("cio_jax.joint.checkpoint", "load"), "save_checkpoint": ("cio_jax.joint.checkpoint", "save"),
+    "compiled_outer_step": "cio_jax.joint.outer", "iteration_key": "cio_jax.joint.outer",
+    "outer_step": "cio_jax.joint.outer",
+    "PolicyConfig": "cio_jax.joint.policy",
+    "RegressionConfig": "cio_jax.joint.regression",
+    "make_segments": "cio_jax.joint.segments",
+    "OuterConfig": "cio_jax.joint.state", "Setup": "cio_jax.joint.state", "TrainState": "cio_jax.joint.state",
+    "init_state": "cio_jax.joint.state", "make_setup": "cio_jax.joint.state",
+    "train": "cio_jax.joint.training",
+    "CharacterSpec": "cio_jax.model.character", "ContactPoint": "cio_jax.model.character",
+    "SpecError": "cio_jax.model.character", "load_character": "cio_jax.model.character",
+    "BIPED": "cio_jax.model.characters", "SPECS": "cio_jax.model.characters", "SWIMMER": "cio_jax.model.characters",
+    "spec_by_name": "cio_jax.model.characters",
+}
 
-with _contextlib.redirect_stdout(_io.StringIO()) as _notices:
-    from mujoco import mjx as _mjx  # noqa: E402, F401
-if _notices.getvalue().strip():
-    _logging.getLogger("mujoco").info(_notices.getvalue().strip())
+__all__ = sorted(_PUBLIC, key=lambda name: (not name[0].isupper(), name))
 
-from cio_jax.cio.costs import CostWeights, TaskData  # noqa: E402
-from cio_jax.cio.metrics import batch_metrics, passes, summarize  # noqa: E402
-from cio_jax.cio.problem import initial_trajectories, make_problem, optimize_tasks  # noqa: E402
-from cio_jax.cio.restarts import restart_stuck  # noqa: E402
-from cio_jax.cio.tasks import sample_tasks  # noqa: E402
-from cio_jax.config.build import build_setup, load_run  # noqa: E402
-from cio_jax.config.runtime import enable_compilation_cache  # noqa: E402
-from cio_jax.evaluation.evaluate import make_test_cases, rollout_function, rollout_metrics  # noqa: E402
-from cio_jax.joint.checkpoint import load as load_checkpoint  # noqa: E402
-from cio_jax.joint.checkpoint import save as save_checkpoint  # noqa: E402
-from cio_jax.joint.outer import compiled_outer_step, iteration_key, outer_step  # noqa: E402
-from cio_jax.joint.policy import PolicyConfig  # noqa: E402
-from cio_jax.joint.regression import RegressionConfig  # noqa: E402
-from cio_jax.joint.segments import make_segments  # noqa: E402
-from cio_jax.joint.state import OuterConfig, Setup, TrainState, init_state, make_setup  # noqa: E402
-from cio_jax.joint.training import train  # noqa: E402
-from cio_jax.model.character import CharacterSpec, ContactPoint, SpecError, load_character  # noqa: E402
-from cio_jax.model.characters import BIPED, SPECS, SWIMMER, spec_by_name  # noqa: E402
 
-__all__ = [
-    "BIPED", "SPECS", "SWIMMER", "CharacterSpec", "ContactPoint", "CostWeights", "OuterConfig", "PolicyConfig",
-    "RegressionConfig", "Setup", "SpecError", "TaskData", "TrainState", "batch_metrics", "build_setup",
-    "compiled_outer_step", "enable_compilation_cache", "init_state", "initial_trajectories", "iteration_key",
-    "load_character", "load_checkpoint", "load_run", "make_problem", "make_segments", "make_setup",
-    "make_test_cases", "optimize_tasks", "outer_step", "passes", "restart_stuck", "rollout_function", "rollout_metrics",
-    "sample_tasks", "save_checkpoint", "spec_by_name", "summarize", "train",
-]
+def __getattr__(name: str):
+    """`cio_jax.<public name>`: imports its module on first use, then keeps the value."""
+    where = _PUBLIC.get(name)
+    if where is None:
+        raise AttributeError(f"module 'cio_jax' has no attribute {name!r}")
+    import importlib
+
+    module, attr = where if isinstance(where, tuple) else (where, name)
+    value = getattr(importlib.import_module(module), attr)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

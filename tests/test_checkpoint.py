@@ -113,8 +113,8 @@ def test_old_pickles_convert_with_the_restricted_unpickler(tmp_path, monkeypatch
 
     from omegaconf import OmegaConf
 
+    from cio_jax.cli import convert_checkpoint
     from cio_jax.config.build import build_setup, compose
-    from cio_jax.joint import convert_checkpoint
 
     cfg = compose("train", ["experiment=swimmer", "n_trials=1", "n_branches=0", "horizon=4", "policy.hidden=8",
                             "policy.layers=2"])

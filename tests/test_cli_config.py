@@ -103,3 +103,34 @@ def test_goal_tangents_plug_in_as_a_sample_source():
     setup, _ = build_setup(_cfg("experiment=swimmer", "experimental.goal_tangents=0.15"))
     assert setup.sample_sources == (GoalTangents(0.15),)
     assert build_setup(_cfg("experiment=swimmer"))[0].sample_sources == ()
+
+
+def test_an_explicit_cache_folder_beats_the_environment(tmp_path, monkeypatch):
+    import jax
+
+    from cio_jax.config import runtime
+
+    monkeypatch.setenv(runtime.ENV_CACHE, str(tmp_path / "from_env"))
+    assert runtime.cache_folder(str(tmp_path / "given")) == str(tmp_path / "given")
+    assert runtime.cache_folder() == str(tmp_path / "from_env")
+    assert runtime.cache_folder("off") is None
+    # the CLI: compilation_cache=<dir> beats the variable; left out, the variable moves the default
+    for name in ("optimize", "train", "eval", "play"):
+        assert _cfg(name=name).compilation_cache == str(tmp_path / "from_env"), name
+        assert _cfg(f"compilation_cache={tmp_path / 'given'}", name=name).compilation_cache == str(tmp_path / "given")
+    monkeypatch.setenv(runtime.ENV_CACHE, "off")
+    assert runtime.cache_folder() is None and runtime.cache_folder(str(tmp_path / "given")) == str(tmp_path / "given")
+    assert _cfg(name="optimize").compilation_cache == "off"
+    monkeypatch.delenv(runtime.ENV_CACHE)
+    assert runtime.cache_folder() == runtime.os.path.expanduser(runtime.DEFAULT_CACHE)
+    assert _cfg(name="optimize").compilation_cache == runtime.DEFAULT_CACHE
+    # and JAX gets the explicit folder (the suite's own cache settings restored after)
+    monkeypatch.setenv(runtime.ENV_CACHE, str(tmp_path / "from_env"))
+    saved = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
+    try:
+        assert runtime.enable_compilation_cache(str(tmp_path / "given")) == str(tmp_path / "given")
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "given") and (tmp_path / "given").is_dir()
+        assert not (tmp_path / "from_env").exists()
+    finally:
+        jax.config.update("jax_compilation_cache_dir", saved[0])
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", saved[1])

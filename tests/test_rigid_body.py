@@ -24,7 +24,7 @@ import pytest
 from helpers import point_jacobian, random_pose
 
 from cio_jax.model import rigid_body
-from cio_jax.model.character import CharacterSpec, SpecError, load_character
+from cio_jax.model.character import CharacterSpec, ModelOptionWarning, SpecError, load_character
 
 MODELS = pathlib.Path(__file__).parent / "models"
 CHARACTERS = pathlib.Path(rigid_body.__file__).parent / "characters"
@@ -110,6 +110,40 @@ def test_unsupported_model_is_refused_by_name(tmp_path):
       </body></worldbody><tendon><spatial name="t"><site site="s1"/><site site="s2"/></spatial></tendon></mujoco>""")
     with pytest.raises(SpecError, match=r"xml: .*tendons \(1\)"):
         load_character(CharacterSpec(xml=str(xml), root_joints=("root",)))
+
+
+_TENDON_XML = """<mujoco><worldbody><body name="a"><freejoint name="root"/><geom size="0.1"/>
+  <body name="b" pos="0 0 -0.3"><joint name="j" type="hinge"/><geom size="0.1"/>
+  <body name="c" pos="0 0 -0.3"><joint name="k" type="hinge"/><geom size="0.1"/></body></body>
+  </body></worldbody><tendon>{tendons}</tendon>{actuators}</mujoco>"""
+
+
+def _tendon_model(tmp_path, tendons, actuators=""):
+    xml = tmp_path / "fixed.xml"
+    xml.write_text(_TENDON_XML.format(tendons=tendons, actuators=actuators))
+    return CharacterSpec(xml=str(xml), root_joints=("root",), timestep=0.002)
+
+
+def test_fixed_tendons_that_do_nothing_load_with_a_note(tmp_path):
+    # a coupling written for display or sensors (no stiffness, damping, limit or actuator)
+    spec = _tendon_model(tmp_path, '<fixed name="couple"><joint joint="j" coef="1"/><joint joint="k" coef="-1"/>'
+                                   '</fixed><fixed><joint joint="k" coef="1"/></fixed>')
+    with pytest.warns(ModelOptionWarning, match=r"fixed tendons \['couple', 'tendon1'\] have no stiffness") as caught:
+        ch = load_character(spec)
+    assert len(caught) == 1 and ch.mj_model.ntendon == 2
+    assert ch.notes == (str(caught[0].message).removeprefix("fixed.xml: "),)
+
+
+@pytest.mark.parametrize("tendons, actuators, refused", [
+    ('<fixed name="spring" stiffness="10"><joint joint="j" coef="1"/></fixed>', "", r"'spring' \(stiffness\)"),
+    ('<fixed name="lim" limited="true" range="-1 1"><joint joint="k" coef="1"/></fixed>'
+     '<fixed name="idle"><joint joint="j" coef="1"/></fixed>', "", r"tendons \(1\): 'lim' \(limit\);"),
+    ('<fixed name="pull" damping="1"><joint joint="j" coef="1"/></fixed>', '<actuator><motor tendon="pull"/></actuator>',
+     r"'pull' \(damping, actuator\)"),
+])
+def test_fixed_tendons_that_act_are_refused_by_name(tmp_path, tendons, actuators, refused):
+    with pytest.raises(SpecError, match=r"xml: the soft inverse dynamics does not support .*" + refused):
+        load_character(_tendon_model(tmp_path, tendons, actuators))
 
 
 def test_mass_matrix_matches_mj_fullm(states):

@@ -182,3 +182,26 @@ def test_cio_optimize_runs_a_spec_file_from_the_command_line(tmp_path):
     assert "note: the model's timestep 0.01 s is replaced" in proc.stdout
     metrics = (out / "metrics.json").read_text()
     assert '"character": "walker"' in metrics
+
+
+def test_gait_metrics_count_each_unnamed_foot_body_as_its_own_foot(tmp_path):
+    # the walker's feet are unnamed bodies: each is a foot of its own, named by its index
+    # (grouped by name, both were one foot '', which swings only when both are up)
+    from cio_jax.cio import metrics
+    from cio_jax.cio.costs import TaskData
+    from cio_jax.model import trajectory
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ModelOptionWarning)
+        ch = load_character(load_spec_file(_write(tmp_path)))
+    shins = [mujoco.mj_name2id(ch.mj_model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in ("shin_l", "shin_r")]
+    left, right = (int(ch.mj_model.geom_bodyid[g]) for g in shins)
+    assert ch.mj_model.body(left).name == "" and ch.mj_model.body(right).name == ""
+    assert metrics.feet(ch) == {f"body{left}": [0], f"body{right}": [1]}
+    q0 = jnp.asarray(ch.reference_qpos)
+    x = trajectory.standing(ch, q0, 4)
+    x = x._replace(q=x.q.at[1:3, 7].set(1.0))  # the left hip swings the left leg forward at steps 1, 2
+    task = TaskData(q_init=q0, v_init=jnp.zeros(ch.nv), goal=jnp.array([0.5, 0.0, 0.0]), heading=jnp.asarray(0.0))
+    m = metrics.task_metrics(ch, x, task)
+    assert m["swing_steps"] == {f"body{left}": 2, f"body{right}": 0}
+    assert m["flight_steps"] == 0 and m["swings_disjoint"] is True

@@ -44,33 +44,47 @@ SCUFF_HEIGHT = 0.04  # m: below this a contact point should not glide horizontal
 CLEARANCE_HEIGHT = 0.08  # m: (ours) a moving contact point should clear this height
 
 
+# The kind of term each weight scales, said once, on its field (`_weight`), for the stages
+# that use only some terms:
+#   physics  the dynamics residual's laws (root force, contact): the execution's T = 1 step keeps them
+#   effort   in the dynamics residual too, but costs of a whole trajectory (torque, acceleration,
+#            and ours: scuff, flight, clearance): the execution drops them (`execute.physics_weights`)
+#   step     per-step regularisers (`step_residual`)
+#   task     initial conditions and the goal (`initial_residual`, `final_residual`)
+TERM_KINDS = ("physics", "effort", "step", "task")
+
+
+def _weight(default: float, kind: str):
+    return dataclasses.field(default=default, metadata={"kind": kind})
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class CostWeights:
     """Weights w of the residual terms (all ≥ 0). Leaves of a pytree: changing them does
-    not recompile."""
+    not recompile. Every field says the kind of its term (`TERM_KINDS`, `terms_of`)."""
 
-    root: float = 1e3
-    torque: float = 1e-1
-    penetration: float = 1e4
-    complementarity: float = 3e4
-    friction: float = 1e3
-    slip: float = 1e3
-    scuff: float = 30.0
-    flight: float = 0.0  # biped: experiments/experiment/biped.yaml sets it
-    clearance: float = 0.0  # biped: experiments/experiment/biped.yaml sets it
-    force: float = 1e-3
-    limits: float = 1e3
-    acceleration: float = 1e-1
-    height: float = 10.0
-    upright: float = 30.0
-    progress: float = 10.0
-    goal: float = 1e3
-    heading: float = 1e2
-    final_velocity: float = 10.0
-    final_stance: float = 1e2
-    initial: float = 1e4
-    memory: float = 1e-2
+    root: float = _weight(1e3, "physics")
+    torque: float = _weight(1e-1, "effort")
+    penetration: float = _weight(1e4, "physics")
+    complementarity: float = _weight(3e4, "physics")
+    friction: float = _weight(1e3, "physics")
+    slip: float = _weight(1e3, "physics")
+    scuff: float = _weight(30.0, "effort")
+    flight: float = _weight(0.0, "effort")  # biped: experiments/experiment/biped.yaml sets it
+    clearance: float = _weight(0.0, "effort")  # biped: experiments/experiment/biped.yaml sets it
+    force: float = _weight(1e-3, "step")
+    limits: float = _weight(1e3, "step")
+    acceleration: float = _weight(1e-1, "effort")
+    height: float = _weight(10.0, "step")
+    upright: float = _weight(30.0, "step")
+    progress: float = _weight(10.0, "step")
+    goal: float = _weight(1e3, "task")
+    heading: float = _weight(1e2, "task")
+    final_velocity: float = _weight(10.0, "task")
+    final_stance: float = _weight(1e2, "task")
+    initial: float = _weight(1e4, "task")
+    memory: float = _weight(1e-2, "step")
 
     def validate(self) -> CostWeights:
         for f in dataclasses.fields(self):
@@ -78,6 +92,21 @@ class CostWeights:
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 <= v < float("inf")):
                 raise ValueError(f"weights.{f.name}: must be a finite number >= 0, got {v!r}")
         return self
+
+
+def terms_of(kind: str) -> tuple[str, ...]:
+    """The `CostWeights` fields of one kind of term (`TERM_KINDS`), in field order."""
+    if kind not in TERM_KINDS:
+        raise ValueError(f"kind: must be one of {TERM_KINDS}, got {kind!r}")
+    return tuple(f.name for f in dataclasses.fields(CostWeights) if f.metadata["kind"] == kind)
+
+
+_unclassified = [f.name for f in dataclasses.fields(CostWeights) if f.metadata.get("kind") not in TERM_KINDS]
+if _unclassified:  # a new weight must say what it is before any stage uses it
+    raise TypeError(f"CostWeights: {_unclassified} say no kind of term; declare them with _weight(default, kind), "
+                    f"kind one of {TERM_KINDS}")
+PHYSICS_TERMS = terms_of("physics")  # kept by the execution
+EFFORT_TERMS = terms_of("effort")  # dropped by the execution
 
 
 class TaskData(NamedTuple):

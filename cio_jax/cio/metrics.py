@@ -12,8 +12,8 @@ For one task with S = T + 1 steps (physics acts at t = 1 … T−1):
                          (‖f_t‖ > μ f_n + 1 % of ‖f‖)
     min_height_ratio     min_t root height / standing height (walkers)
     max_tilt_deg         max_t angle between the root's z axis and the vertical (walkers)
-    swing_steps          per foot (body), the longest run of steps with all its points
-                         above 2 cm
+    swing_steps          per foot (body: `feet`), the longest run of steps with all its
+                         points above 2 cm
     flight_steps         steps with every contact point above 2 cm (hops)
     swings_disjoint      the feet's longest swings happen at different times (walking)
     max_height_loss      m, root height at the start less its lowest (flyers)
@@ -69,6 +69,16 @@ def _longest_run(mask: np.ndarray) -> tuple[int, int]:
     return best, best_start
 
 
+def feet(ch: Character) -> dict[str, list[int]]:
+    """The character's feet: its contact points grouped by the body they are fixed to, in
+    the order of their first point, each under its body's name (`body<index>` for an
+    unnamed body, as published models often leave their feet's bodies)."""
+    groups: dict[int, list[int]] = {}
+    for i, b in enumerate(ch.contact_body):
+        groups.setdefault(int(b), []).append(i)
+    return {(ch.mj_model.body(b).name or f"body{b}"): points for b, points in groups.items()}
+
+
 def task_metrics(ch: Character, x: Trajectory, task: TaskData) -> dict[str, Any]:
     """Metrics of one task's trajectory (unbatched arrays)."""
     tau, contact, root_pos, root_rot, lift = (np.asarray(a) for a in _evaluate(ch, x))
@@ -113,10 +123,8 @@ def task_metrics(ch: Character, x: Trajectory, task: TaskData) -> dict[str, Any]
         out["max_penetration"] = float(max(0.0, -height.min()))
         out["distant_force_fraction"] = float(mag[height[1:-1] > CONTACT_DISTANCE].sum() / total)
         out["friction_violation_fraction"] = float(mag[outside].sum() / total)
-        names = [ch.mj_model.body(int(b)).name for b in ch.contact_body]
         airborne = height > CONTACT_DISTANCE  # [S, C]
-        runs = {foot: _longest_run(np.all(airborne[:, [i for i, n in enumerate(names) if n == foot]], axis=1))
-                for foot in dict.fromkeys(names)}
+        runs = {foot: _longest_run(np.all(airborne[:, points], axis=1)) for foot, points in feet(ch).items()}
         intervals = [set(range(start, start + length)) for length, start in runs.values()]
         out["swing_steps"] = {foot: length for foot, (length, _) in runs.items()}
         out["flight_steps"] = int(np.all(airborne, axis=1).sum())

@@ -17,10 +17,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from cio_jax import devices, solver
+from cio_jax.checks import at_least
 from cio_jax.cio import costs
 from cio_jax.cio import tasks as tasks_lib
 from cio_jax.cio.costs import CostParams, CostWeights, TaskData
-from cio_jax.config.checks import at_least
 from cio_jax.model import trajectory
 from cio_jax.model.character import Character
 from cio_jax.model.trajectory import Trajectory

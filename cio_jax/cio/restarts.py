@@ -13,6 +13,10 @@ and optimises all tasks again from there at full physics (one compiled batch: th
 tasks keep their shapes; passing tasks restart from their own solution). A task keeps
 the restarted trajectory only if its cost is lower than before, so a restart never makes
 a task worse.
+
+    restart_stuck(...)    one round: the given stuck tasks from their donors
+    restart_rounds(...)   up to `rounds` rounds on the tasks that fail `criteria`, as
+                          cio-optimize runs them after its main solve (`restarts=<k>`)
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from cio_jax import solver
+from cio_jax.checks import at_least
+from cio_jax.cio import metrics as metrics_lib
 from cio_jax.cio import problem as problem_lib
 from cio_jax.cio.costs import CostWeights, TaskData
 from cio_jax.model.character import Character
@@ -70,3 +76,42 @@ def restart_stuck(problem: solver.BandedLeastSquares, ch: Character, tasks: Task
     report = {"restarted": np.flatnonzero(stuck).tolist(), "donors": donors[stuck].tolist(),
               "improved": np.flatnonzero(better).tolist()}
     return merged, report
+
+
+def restart_rounds(problem: solver.BandedLeastSquares, ch: Character, tasks: TaskData, weights: CostWeights,
+                   state: solver.SolverState, criteria: dict, rounds: int = 1, iterations: int = 150,
+                   mu0: float = 1e-2, callback=None, on_round=None,
+                   per_task: list[dict] | None = None) -> tuple[solver.SolverState, list[dict], list[dict]]:
+    """Up to `rounds` rounds of `restart_stuck` on the tasks that fail `criteria`
+    (`metrics.passes`), each of `iterations` LM iterations; after `optimize_tasks`.
+
+    A round runs while some tasks fail and some pass (the donors); the rounds stop after
+    one that lowered no task's cost. No criteria (empty), no rounds. `callback(k, state,
+    physics_scale)` runs after each restart iteration (as in `optimize_tasks`);
+    `on_round(round, stuck, report)` before each round (`report` None) and after it (its
+    report), round counting from 1. `per_task`: the metrics of `state` if already
+    computed (`metrics.batch_metrics`). A non-finite cost raises FloatingPointError
+    naming the round. Returns (state, the tasks' metrics of that state, the rounds'
+    reports {"restarted", "donors", "improved"})."""
+    rounds = at_least("rounds", rounds, 0)
+    per_task = metrics_lib.batch_metrics(ch, state.x, tasks) if per_task is None else per_task
+    reports: list[dict] = []
+    for round_ in range(1, (rounds if criteria else 0) + 1):
+        stuck = ~np.array([metrics_lib.passes(m, criteria) for m in per_task])
+        if not stuck.any() or stuck.all():
+            break
+        if on_round is not None:
+            on_round(round_, stuck, None)
+        try:
+            state, report = restart_stuck(problem, ch, tasks, weights, state, stuck, iterations, mu0,
+                                          callback=callback)
+        except FloatingPointError as e:
+            raise FloatingPointError(f"in restart {round_}: {e}") from None
+        reports.append(report)
+        if report["improved"]:
+            per_task = metrics_lib.batch_metrics(ch, state.x, tasks)
+        if on_round is not None:
+            on_round(round_, stuck, report)
+        if not report["improved"]:
+            break
+    return state, per_task, reports

@@ -11,8 +11,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cio_jax.checks import at_least
 from cio_jax.cio.costs import TaskData
-from cio_jax.config.checks import at_least
 from cio_jax.model.character import Character
 
 

@@ -24,9 +24,9 @@ import time
 import numpy as np
 from omegaconf import DictConfig
 
+from cio_jax.checks import at_least, in_choices
 from cio_jax.cli.common import hydra_entry, require, write_json
 from cio_jax.config.build import load_run
-from cio_jax.config.checks import at_least, in_choices
 from cio_jax.config.runtime import configure_jax
 from cio_jax.joint import checkpoint as checkpoint_lib
 

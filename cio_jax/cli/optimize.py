@@ -14,9 +14,9 @@ import time
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from cio_jax.checks import at_least, in_choices, positive
 from cio_jax.cli.common import hydra_entry, write_json
 from cio_jax.config.build import build_weights
-from cio_jax.config.checks import at_least, in_choices, positive
 from cio_jax.config.runtime import configure_jax
 
 
@@ -88,32 +88,27 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     jax.block_until_ready(state.x)
     criteria = {k: (tuple(v) if not isinstance(v, (int, float)) else v)
                 for k, v in OmegaConf.to_container(cfg.criteria).items()}
-    restart_log = []
 
     def log_restart(k, state, scale):
         if (k + 1) % cfg.log_every == 0 or k == cfg.restart_iterations - 1:
             print(f"[cio-optimize] restart it {k + 1:4d}/{cfg.restart_iterations}  cost mean "
                   f"{float(np.asarray(state.cost).mean()):10.3f}  {time.perf_counter() - t_start:.1f} s", flush=True)
 
-    per_task = metrics.batch_metrics(ch, state.x, task_data)
-    for round_ in range(cfg.restarts if criteria else 0):
-        stuck = ~np.array([metrics.passes(m, criteria) for m in per_task])
-        if not stuck.any() or stuck.all():
-            break
-        print(f"[cio-optimize] restart {round_ + 1}: {int(stuck.sum())} of {stuck.size} tasks fail the criteria", flush=True)
-        try:
-            state, report = restarts.restart_stuck(prob, ch, task_data, weights, state, stuck,
-                                                   cfg.restart_iterations, cfg.mu0, callback=log_restart)
-        except FloatingPointError as e:
-            raise SystemExit(f"[cio-optimize] stopped in restart {round_ + 1}: {e}") from None
-        restart_log.append(report)
-        if report["improved"]:
-            per_task = metrics.batch_metrics(ch, state.x, task_data)
-        print(f"[cio-optimize] restart {round_ + 1}: tasks {report['restarted']} from the trajectories of "
+    def log_round(round_, stuck, report):
+        if report is None:
+            print(f"[cio-optimize] restart {round_}: {int(stuck.sum())} of {stuck.size} tasks fail the criteria",
+                  flush=True)
+            return
+        print(f"[cio-optimize] restart {round_}: tasks {report['restarted']} from the trajectories of "
               f"{report['donors']}, {cfg.restart_iterations} iterations; lower cost: {report['improved']} "
               f"({time.perf_counter() - t_start:.1f} s)", flush=True)
-        if not report["improved"]:
-            break
+
+    try:
+        state, per_task, restart_log = restarts.restart_rounds(
+            prob, ch, task_data, weights, state, criteria, cfg.restarts, cfg.restart_iterations, cfg.mu0,
+            callback=log_restart, on_round=log_round)
+    except FloatingPointError as e:
+        raise SystemExit(f"[cio-optimize] stopped {e}") from None
     solve_s = time.perf_counter() - t_start
     progress.close()
 

@@ -21,9 +21,9 @@ import pathlib
 import numpy as np
 from omegaconf import DictConfig
 
+from cio_jax.checks import at_least, in_choices, positive
 from cio_jax.cli.common import hydra_entry, require, write_json
 from cio_jax.config.build import load_run
-from cio_jax.config.checks import at_least, in_choices, positive
 from cio_jax.config.runtime import configure_jax
 
 

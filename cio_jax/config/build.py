@@ -18,7 +18,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from cio_jax.config.checks import ConfigError
+from cio_jax.checks import ConfigError
 
 
 def compose(name: str, overrides=()) -> DictConfig:
@@ -60,7 +60,7 @@ def build_setup(cfg):
     """The library objects of a training config: (outer.Setup, execute.ExecConfig)."""
     import jax
 
-    from cio_jax.config.checks import at_least
+    from cio_jax.checks import at_least
     from cio_jax.execution import execute
     from cio_jax.experimental.goal_tangents import GoalTangents
     from cio_jax.joint import outer, policy, regression, segments
@@ -88,7 +88,7 @@ def build_setup(cfg):
         sources = (GoalTangents(sigma),) if sigma else ()
         segs = segments.make_segments(ch, jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1), cfg.n_trials,
                                       cfg.n_branches, cfg.horizon, cfg.distance, cfg.max_heading_offset_deg)
-        setup = outer.make_setup(ch, ocfg, segs, weights, ecfg, sources)
+        setup = outer.make_setup(ch, ocfg, segs, weights, sample_sources=sources)
     except (ValueError, TypeError, NotImplementedError) as e:
         raise ConfigError(str(e)) from None
     return setup, ecfg

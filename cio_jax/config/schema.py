@@ -23,7 +23,7 @@ from typing import Any, Dict, Optional
 from hydra.core.config_store import ConfigStore
 
 from cio_jax.cio.costs import CostWeights
-from cio_jax.config.runtime import DEFAULT_CACHE
+from cio_jax.config.runtime import CLI_CACHE
 from cio_jax.execution.execute import ExecConfig
 from cio_jax.joint.policy import PolicyConfig
 from cio_jax.joint.regression import RegressionConfig
@@ -120,7 +120,7 @@ class OptimizeSettings:
     continuation: ContinuationSettings = dataclasses.field(default_factory=ContinuationSettings)
     render: OptimizeRender = dataclasses.field(default_factory=OptimizeRender)
     x64: bool = True  # float64 (recommended: the problems are stiff)
-    compilation_cache: Optional[str] = DEFAULT_CACHE
+    compilation_cache: Optional[str] = CLI_CACHE
 
 
 @dataclasses.dataclass
@@ -151,7 +151,7 @@ class TrainSettings:
     log_every: int = 1
     resume: bool = False  # continue <run dir>/checkpoint.msgpack (same seed: same result)
     x64: bool = True
-    compilation_cache: Optional[str] = DEFAULT_CACHE
+    compilation_cache: Optional[str] = CLI_CACHE
 
 
 @dataclasses.dataclass
@@ -183,7 +183,7 @@ class EvalSettings:
     execution: ExecutionOverrides = dataclasses.field(default_factory=ExecutionOverrides)
     render: EvalRender = dataclasses.field(default_factory=EvalRender)
     x64: bool = True
-    compilation_cache: Optional[str] = DEFAULT_CACHE
+    compilation_cache: Optional[str] = CLI_CACHE
 
 
 @dataclasses.dataclass
@@ -206,7 +206,7 @@ class PlaySettings:
     execution: ExecutionOverrides = dataclasses.field(default_factory=ExecutionOverrides)
     render: PlayRender = dataclasses.field(default_factory=PlayRender)
     x64: bool = True
-    compilation_cache: Optional[str] = DEFAULT_CACHE
+    compilation_cache: Optional[str] = CLI_CACHE
 
 
 SCHEMAS = {"optimize": OptimizeSettings, "train": TrainSettings, "eval": EvalSettings, "play": PlaySettings}

@@ -24,10 +24,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cio_jax.checks import at_least
 from cio_jax.cio import problem as problem_lib
 from cio_jax.cio.costs import CostWeights, TaskData
 from cio_jax.cio.tasks import goal_directions
-from cio_jax.config.checks import at_least
 from cio_jax.execution import execute
 from cio_jax.model import physics, quaternion
 from cio_jax.model.character import Character

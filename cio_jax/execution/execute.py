@@ -24,9 +24,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from cio_jax.checks import at_least, in_choices, non_negative, positive
 from cio_jax.cio import costs
 from cio_jax.cio.costs import CostParams, CostWeights, TaskData
-from cio_jax.config.checks import at_least, in_choices, non_negative, positive
 from cio_jax.joint import observation
 from cio_jax.joint import policy as policy_lib
 from cio_jax.linalg import banded
@@ -87,16 +87,19 @@ def _window(ch: Character, state: ExecState, v, f, r_next) -> Trajectory:
                       r=jnp.stack([state.r, state.r, r_next]))
 
 
-EFFORT_TERMS = ("torque", "acceleration", "scuff", "flight", "clearance")
+EFFORT_TERMS = costs.EFFORT_TERMS  # the kinds of the terms are said on CostWeights' fields
 
 
 def physics_weights(weights: CostWeights) -> CostWeights:
-    """The weights of the execution's "soft physics": the optimiser's dynamics residual
-    without its effort and gait-shaping terms (torque, acceleration, and ours: scuff,
-    flight, clearance). Those are costs of a whole trajectory; left in a T = 1 step they
-    pull every step away from the policy's action (less torque, less acceleration), and
-    the character lags its own optimised trajectories."""
-    return dataclasses.replace(weights, **{name: 0.0 for name in EFFORT_TERMS})
+    """The weights of the execution's "soft physics": the physics terms of the optimiser's
+    dynamics residual (`costs.PHYSICS_TERMS`), every other weight 0. That drops its effort
+    and gait-shaping terms (`costs.EFFORT_TERMS`: torque, acceleration, and ours: scuff,
+    flight, clearance): costs of a whole trajectory, which left in a T = 1 step pull every
+    step away from the policy's action (less torque, less acceleration), so that the
+    character lags its own optimised trajectories. A new weight is kept only if its field
+    says it is a physics term."""
+    return dataclasses.replace(weights, **{f.name: 0.0 for f in dataclasses.fields(weights)
+                                           if f.name not in costs.PHYSICS_TERMS})
 
 
 def control_step(ch: Character, pconfig: policy_lib.PolicyConfig, econfig: ExecConfig,

@@ -24,7 +24,7 @@ import pathlib
 
 import numpy as np
 
-from cio_jax.config.build import ConfigError
+from cio_jax.checks import ConfigError
 
 
 @dataclasses.dataclass(frozen=True)

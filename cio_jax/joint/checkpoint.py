@@ -11,7 +11,7 @@ checkpoint someone sent is safe to open. The structure comes from the template (
 `init_state` of the same config), so a restored state feeds a compiled step made for the
 template without retracing; a missing leaf or a shape or dtype that differs is an error
 naming the leaf. Pickled checkpoints of earlier versions (`.pkl`) are refused:
-`python -m cio_jax.joint.convert_checkpoint OLD.pkl` converts one you trust.
+`python -m cio_jax.cli.convert_checkpoint OLD.pkl` converts one you trust.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def _read(path) -> dict:
         raise CheckpointError(
             f"checkpoint {str(path)!r} is a pickle (written by cio_jax before 0.2). Pickles are not opened: "
             f"unpickling runs whatever code the file contains. If you trust the file, convert it once with "
-            f"`python -m cio_jax.joint.convert_checkpoint {path}` (writes {path.with_suffix(SUFFIX).name} beside it).")
+            f"`python -m cio_jax.cli.convert_checkpoint {path}` (writes {path.with_suffix(SUFFIX).name} beside it).")
     try:
         payload = serialization.msgpack_restore(data)
     except Exception as e:  # noqa: BLE001 - any decoding failure means: not a checkpoint

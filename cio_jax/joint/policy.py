@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax.config.checks import at_least, non_negative, positive
+from cio_jax.checks import at_least, non_negative, positive
 
 
 @dataclasses.dataclass(frozen=True)

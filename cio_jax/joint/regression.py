@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from cio_jax.config.checks import at_least, positive
+from cio_jax.checks import at_least, positive
 from cio_jax.joint import policy as policy_lib
 
 

@@ -21,8 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cio_jax.checks import at_least
 from cio_jax.cio import costs, tasks
-from cio_jax.config.checks import at_least
 from cio_jax.joint.coupling import PolicyTask
 from cio_jax.model import configuration, physics
 from cio_jax.model.character import Character

@@ -19,10 +19,9 @@ import jax.numpy as jnp
 import optax
 
 from cio_jax import solver
+from cio_jax.checks import at_least, in_choices, in_interval, non_negative, positive
 from cio_jax.cio import problem as problem_lib
 from cio_jax.cio.costs import CostWeights
-from cio_jax.config.checks import at_least, in_choices, in_interval, non_negative, positive
-from cio_jax.execution import execute
 from cio_jax.joint import coupling, observation, regression
 from cio_jax.joint import policy as policy_lib
 from cio_jax.joint import segments as segments_lib
@@ -102,7 +101,6 @@ class Setup:
     problem: solver.BandedLeastSquares  # augmented problem, terms on CouplingParams
     segments: Segments
     weights: CostWeights
-    execution: execute.ExecConfig = execute.ExecConfig()  # the policy's T = 1 execution (cio-eval)
     sample_sources: tuple[Any, ...] = ()
 
     @property
@@ -111,12 +109,11 @@ class Setup:
 
 
 def make_setup(ch: Character, config: OuterConfig, segments: Segments, weights: CostWeights = CostWeights(),
-               execution: execute.ExecConfig = execute.ExecConfig(), sample_sources: tuple = ()) -> Setup:
+               *, sample_sources: tuple = ()) -> Setup:
     config.validate()
     weights.validate()
-    execution.validate()
     base = problem_lib.make_problem(ch, config.horizon, config.n_memory)
-    return Setup(ch, config, coupling.augmented_problem(base, ch, config.policy), segments, weights, execution,
+    return Setup(ch, config, coupling.augmented_problem(base, ch, config.policy), segments, weights,
                  tuple(sample_sources))
 
 

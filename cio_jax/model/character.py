@@ -12,13 +12,22 @@ functions close over it or take it as a static argument.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
+import logging
 import pathlib
 from typing import Literal
 
 import mujoco
 import numpy as np
-from mujoco import mjx
+
+# MJX prints optional-backend notices ("Failed to import warp") when imported: keep them off
+# the terminal, in the `mujoco` logger (the CLI writes it to <run dir>/libraries.log).
+with contextlib.redirect_stdout(io.StringIO()) as _notices:
+    from mujoco import mjx
+if _notices.getvalue().strip():
+    logging.getLogger("mujoco").info(_notices.getvalue().strip())
 
 GoalSpace = Literal["horizontal", "3d"]
 _PLURAL = {"body": "bodies"}
@@ -29,7 +38,8 @@ class SpecError(ValueError):
 
 
 class ModelOptionWarning(UserWarning):
-    """`load_character` replaced one of the model's own options (its time step, its integrator)."""
+    """`load_character` replaced one of the model's own options (its time step, its
+    integrator), or left out a part that does nothing (a fixed tendon without effect)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,7 +128,7 @@ class Character:
     total_mass: float
     standing_height: float  # root body height in the reference pose
     length_scale: float  # h in the torque unit m g h: standing height, or half the model extent if floating
-    notes: tuple[str, ...] = ()  # model options the loader overrode (the CLIs print them)
+    notes: tuple[str, ...] = ()  # model options the loader overrode, parts it left out (the CLIs print them)
 
     @property
     def nq(self) -> int:
@@ -157,7 +167,9 @@ def _lookup(model, obj, count, name, field, kind) -> int:
 
 def load_character(spec: CharacterSpec, timestep: float | None = None) -> Character:
     """Load and validate `spec`; `timestep` (s) overrides `spec.timestep`. Overridden
-    model options are listed in `Character.notes` and issued as `ModelOptionWarning`s."""
+    model options, and fixed tendons that do nothing (left out), are listed in
+    `Character.notes` and issued as `ModelOptionWarning`s; model features the inverse
+    dynamics does not implement are refused (`SpecError`, naming them)."""
     import warnings
 
     path = pathlib.Path(spec.xml)
@@ -311,6 +323,12 @@ def load_character(spec: CharacterSpec, timestep: float | None = None) -> Charac
     if problems:
         raise SpecError("xml: the soft inverse dynamics does not support " + "; ".join(problems)
                         + "; remove them from the model")
+    idle = rigid_body.idle_tendons(model)
+    if idle:
+        note = (f"the model's fixed tendons {idle} have no stiffness, damping, friction loss, armature, limit or "
+                f"actuator: they do nothing, and the inverse dynamics leaves them out")
+        notes.append(note)
+        warnings.warn(f"{path.name}: {note}", ModelOptionWarning, stacklevel=2)
     # Contacts and joint limits are soft terms of our own (costs.py): MuJoCo's constraint
     # solver must not add its forces to the inverse dynamics.
     model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(mujoco.mjtDisableBit.mjDSBL_LIMIT)

@@ -64,11 +64,54 @@ class Kinematics(NamedTuple):
     reference: jax.Array  # [3] o
 
 
+def _tendon_name(m: mujoco.MjModel, i: int) -> str:
+    return mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_TENDON, i) or f"tendon{i}"
+
+
+def _is_fixed(m: mujoco.MjModel, i: int) -> bool:
+    """Tendon i is fixed: a linear combination of joint coordinates, no path in space."""
+    wraps = m.wrap_type[m.tendon_adr[i]:m.tendon_adr[i] + m.tendon_num[i]]
+    return bool(np.all(wraps == int(mujoco.mjtWrap.mjWRAP_JOINT)))
+
+
+def tendon_effects(m: mujoco.MjModel, i: int) -> list[str]:
+    """What tendon i adds to the dynamics: its stiffness, damping, friction loss, armature,
+    limit, actuators, equality constraints (empty: it does nothing)."""
+    def nonzero(*fields):
+        return any(hasattr(m, f) and bool(np.any(np.asarray(getattr(m, f))[i] != 0)) for f in fields)
+
+    effects = [label for label, fields in (
+        ("stiffness", ("tendon_stiffness", "tendon_stiffnesspoly")), ("damping", ("tendon_damping", "tendon_dampingpoly")),
+        ("friction loss", ("tendon_frictionloss",)), ("armature", ("tendon_armature",)), ("limit", ("tendon_limited",)),
+    ) if nonzero(*fields)]
+    if np.any((m.actuator_trntype == int(mujoco.mjtTrn.mjTRN_TENDON)) & (m.actuator_trnid[:, 0] == i)):
+        effects.append("actuator")
+    if np.any((m.eq_type == int(mujoco.mjtEq.mjEQ_TENDON)) & ((m.eq_obj1id == i) | (m.eq_obj2id == i))):
+        effects.append("equality constraint")
+    return effects
+
+
+def _idle(m: mujoco.MjModel, i: int) -> bool:
+    return _is_fixed(m, i) and not tendon_effects(m, i)
+
+
+def idle_tendons(m: mujoco.MjModel) -> list[str]:
+    """The names of the fixed tendons that do nothing (no `tendon_effects`): the inverse
+    dynamics may leave them out (`character.load_character` notes them)."""
+    return [_tendon_name(m, i) for i in range(m.ntendon) if _idle(m, i)]
+
+
 def unsupported(m: mujoco.MjModel) -> list[str]:
-    """The model features this module does not implement (empty when it covers them)."""
+    """The model features this module does not implement (empty when it covers them).
+    Fixed tendons that do nothing are not among them (`idle_tendons`); the others are
+    named, with what they do (spatial tendons, even idle ones, are refused)."""
     problems = []
-    if m.neq or m.ntendon:
-        problems.append(f"equality constraints ({m.neq}) and tendons ({m.ntendon})")
+    if m.neq:
+        problems.append(f"equality constraints ({m.neq})")
+    acting = [(_tendon_name(m, i), ([] if _is_fixed(m, i) else ["spatial"]) + tendon_effects(m, i))
+              for i in range(m.ntendon) if not _idle(m, i)]
+    if acting:
+        problems.append(f"tendons ({len(acting)}): " + ", ".join(f"{name!r} ({', '.join(what)})" for name, what in acting))
     if m.nmocap:
         problems.append(f"mocap bodies ({m.nmocap})")
     if np.any(m.body_gravcomp != 0):

@@ -1,4 +1,4 @@
-"""`python -m cio_jax.joint.convert_checkpoint OLD.pkl [NEW.msgpack]`: convert a pickled
+"""`python -m cio_jax.cli.convert_checkpoint OLD.pkl [NEW.msgpack]`: convert a pickled
 checkpoint of cio_jax < 0.2 into the msgpack format, once, for a file you trust.
 
 The pickle is read with a restricted unpickler: only NumPy's array reconstruction and

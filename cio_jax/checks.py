@@ -1,6 +1,10 @@
 """Validation helpers: every setting is checked once, at the boundary (`validate()` of a
 config dataclass, called by `make_setup` and the CLI), with a message that names the
-field and the allowed values. Each raises `ConfigError` (a ValueError)."""
+field and the allowed values. Each raises `ConfigError` (a ValueError).
+
+On the ground floor of the package (it imports nothing of cio_jax): the library's config
+dataclasses in `cio/`, `joint/`, `execution/` and `evaluation/` use these, and so do
+`config/` and `cli/`, which sit above them (`config.build` re-exports `ConfigError`)."""
 
 from __future__ import annotations
 

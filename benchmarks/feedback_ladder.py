@@ -51,7 +51,7 @@ def main():
     import numpy as np
 
     from cio_jax.evaluation import evaluate
-    from cio_jax.execution import execute
+    from cio_jax.execution import execute, mpc
     from cio_jax.joint import coupling, observation, outer, replanning
     from cio_jax.joint import gains as gains_lib
     from cio_jax.model import trajectory
@@ -253,7 +253,7 @@ def main():
     def mpc_all(kick, iterations):
         def one(xi, p, kv):
             k = None if kv is None else (jnp.asarray(args.kick_step), kv)
-            return replanning.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, iterations, kick=k)
+            return mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, iterations, kick=k).q
         return jax.jit(jax.vmap(one, in_axes=(0, axes_p, None if kick is None else 0)))(x, params, kick)
 
     result["ladder"] = {}

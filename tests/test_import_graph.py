@@ -35,10 +35,7 @@ FLOORS = (
 FLOOR = {room: level for level, rooms in enumerate(FLOORS) for room in rooms}
 # Upward imports that wait for their module's owner, each with the reason; the test fails
 # when one is gone, so that it leaves this list too.
-WAITING = {
-    ("cio_jax.joint.replanning", "cio_jax.execution.execute"):
-        "MPC rollouts through execute.track_step (the module is being reworked)",
-}
+WAITING: dict = {}
 
 
 def _module_name(path: pathlib.Path) -> str:

@@ -1,6 +1,6 @@
 """Re-planning: the trajectory optimiser started at a state of step t, the rest of the
-segment re-optimised — the oracle of the feedback gains, an MPC controller, and the
-re-planning gains in closed form (METHOD.md, "what the gains are for").
+segment re-optimised — the oracle of the feedback gains, the expert of
+`execution/mpc.py`, and the re-planning gains in closed form (METHOD.md, "what the gains are for").
 
 The re-planning problem of a segment is its CIO problem without the soft initial
 conditions, with the step-0 physics of the joint method (`coupling.dynamics_start`) and
@@ -46,7 +46,6 @@ import numpy as np
 from cio_jax import solver
 from cio_jax.cio import problem as problem_lib
 from cio_jax.cio.costs import CostParams
-from cio_jax.execution import execute
 from cio_jax.joint import coupling, observation
 from cio_jax.joint import gains as gains_lib
 from cio_jax.linalg import banded
@@ -199,37 +198,3 @@ def replanning_gains(free: solver.BandedLeastSquares, ch: Character, x: Trajecto
 
 
 _window_jacobian = gains_lib._state_action_jacobians  # (s, a) Jacobians on a window [ds + da, w, n]
-
-
-# --------------------------------------------------------------------------- MPC
-
-
-def mpc_rollout(pinned: solver.BandedLeastSquares, ch: Character, econfig: execute.ExecConfig, weights,
-                x: Trajectory, params: coupling.CouplingParams, iterations: int, kick=None):
-    """Re-planning at every control step (an MPC upper bound of feedback): from the
-    executed state of step t, the rest of the segment is re-optimised (`iterations` LM
-    iterations, warm-started from the previous plan) and its first action executed by the
-    T = 1 step. `kick = (step k ≥ 1, Δv [nv])` adds Δv to the incoming velocity at step k.
-    Returns the executed poses [S, nq] (one segment; vmap for a batch)."""
-    S = x.q.shape[0]
-    T = S - 1
-    goal, heading = params.cost.task.goal, params.cost.task.heading
-    start = execute.ExecState(q=x.q[0], v_prev=params.ptask.v_prev, f_prev=params.ptask.f_prev, r=x.r[0])
-    kick_step, kick_v = (jnp.asarray(-1), jnp.zeros(ch.nv, x.q.dtype)) if kick is None else kick
-
-    def body(carry, t):
-        state, plan, executed = carry
-        state = state._replace(v_prev=state.v_prev + jnp.where(t == kick_step, 1.0, 0.0) * kick_v)
-        q_prev = configuration.integrate(ch, state.q, -state.v_prev * ch.dt)
-        executed = Trajectory(q=executed.q.at[t].set(state.q).at[jnp.maximum(t - 1, 0)].set(
-                                  jnp.where(t > 0, q_prev, executed.q[0])),
-                              f=executed.f.at[jnp.maximum(t - 1, 0)].set(
-                                  jnp.where(t > 0, state.f_prev, executed.f[0])),
-                              r=executed.r.at[t].set(state.r))
-        st = replan(pinned, plan, pin_params(params, executed, t), t, iterations)
-        a_des = action_at(ch, st.x, t, heading)
-        nxt, _ = execute.track_step(ch, econfig, weights, state, a_des, goal, heading)
-        return (nxt, st.x, executed), nxt.q
-
-    _, qs = jax.lax.scan(body, (start, x, x), jnp.arange(T))
-    return jnp.concatenate([x.q[:1], qs])

@@ -1,0 +1,169 @@
+"""Can the policy reproduce its training tasks once it learns re-planned actions on its
+own states? (issue 27, items 3 and 5: the DAgger-like data the feedback ladder pointed at)
+
+On a trained run's final trajectories X̄ (its training segments' starts and goals), away
+from the coupled training loop:
+
+- round 0, behaviour cloning: the network fitted (`--epochs` sweeps) to the trajectories'
+  own samples (s̄, ā), with the sensor noise on the inputs (no gains);
+- round k ≥ 1, DAgger: the policy of round k−1 drives every segment in the T = 1
+  execution, and at each state it reaches the segment is re-planned (the optimiser pinned
+  there, `--iterations` LM iterations warm-started from the previous plan,
+  `mpc.mpc_rollout(policy=...)`); its first action is that state's label. The
+  network is refitted on X̄'s samples plus every round's (s, a*) so far.
+
+Each round's policy is scored on the rollouts that label its data (they are the policy's
+own closed-loop executions): median drift from X̄ after 5 / 10 / 20 / 40 steps, median
+final distance to the goal, the share ending within 0.2 m, falls (walkers). The
+checkpoint's own policy and re-planning itself (MPC) are the rows before and after.
+
+    python benchmarks/dagger.py runs/lad_swimmer/checkpoint.msgpack --rounds 4
+"""
+
+from __future__ import annotations
+
+import time
+
+import run_analysis  # benchmarks/: shared checkpoint loading and JSON output
+
+
+def main():
+    ap = run_analysis.parser(__doc__)
+    ap.add_argument("--rounds", type=int, default=4, help="DAgger rounds after behaviour cloning")
+    ap.add_argument("--iterations", type=int, default=3, help="LM iterations of each re-plan (label)")
+    ap.add_argument("--epochs", type=int, default=200, help="regression sweeps over the data per round")
+    ap.add_argument("--learning-rate", type=float, default=None, help="(default: the run's)")
+    ap.add_argument("--segments", type=int, default=None, help="only the first K training segments")
+    ap.add_argument("--noise", type=float, default=None, help="sensor noise σ_ε on the inputs (default: the run's)")
+    ap.add_argument("--max-cost-ratio", type=float, default=10.0,
+                    help="labels whose re-plan costs more than this × X̄'s own are dropped")
+    ap.add_argument("--fall-ratio", type=float, default=0.7)
+    ap.add_argument("--source", choices=("replanning", "trajectories"), default="replanning",
+                    help="round 0's data: re-planning's own executions, or X̄'s samples")
+    ap.add_argument("--checkpoint-row", action="store_true", help="also score the checkpoint's own policy")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+
+    _, setup, ecfg, state, _ = run_analysis.load(args)  # JAX configured before it is imported
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from cio_jax import solver
+    from cio_jax.evaluation import evaluate
+    from cio_jax.execution import mpc
+    from cio_jax.joint import coupling, outer, regression, replanning
+
+    ch, cfg = setup.ch, setup.config
+    T, n_mem = cfg.horizon, cfg.n_memory
+    walker = ch.spec.goal_space == "horizontal"
+    axes = 2 if walker else 3
+    pinned, _ = replanning.make_problem(ch, T, n_mem)
+    params = outer.task_params(setup, state, jax.random.PRNGKey(0), cfg.alpha)
+    axes_p = outer.PARAM_AXES
+    if args.segments:
+        keep = jnp.arange(min(args.segments, state.x.q.shape[0]))
+        state = state._replace(x=jax.tree.map(lambda a: a[keep], state.x), gains=state.gains[keep])
+        params = jax.tree.map(lambda ax, sub: sub if ax is None else jax.tree.map(lambda a: a[keep], sub), axes_p,
+                              params, is_leaf=lambda v: v is None)
+    x = state.x
+    N = x.q.shape[0]
+    tasks = params.cost.task
+    s_bar, a_bar = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, axes_p))(x, params)
+    noise = cfg.sensor_noise if args.noise is None else args.noise
+    rconfig = dataclasses.replace(cfg.regression, epochs=args.epochs)
+    if args.learning_rate:
+        rconfig = dataclasses.replace(rconfig, learning_rate=args.learning_rate)
+    a_groups = {"velocity": np.arange(ch.nv), "memory": ch.nv + np.arange(n_mem),
+                "forces": np.arange(ch.nv + n_mem, a_bar.shape[-1])}
+    a_groups = {k: v for k, v in a_groups.items() if v.size}
+    own_cost = jax.jit(jax.vmap(lambda xi, p: solver.cost(pinned, xi, replanning.pin_params(p, xi, 0)),
+                                in_axes=(0, axes_p)))(x, params)
+    result = {"checkpoint": args.checkpoint, "n_segments": N, "horizon": T, "iterations": args.iterations,
+              "epochs": args.epochs, "learning_rate": rconfig.learning_rate, "noise": noise, "rows": []}
+
+    def summarise(q):
+        roots = evaluate.root_positions(ch, np.asarray(q))
+        ref = evaluate.root_positions(ch, np.asarray(x.q))
+        drift = np.linalg.norm(roots[..., :axes] - ref[..., :axes], axis=2)
+        final = np.linalg.norm(roots[:, -1, :axes] - np.asarray(tasks.goal)[:, :axes], axis=1)
+        row = {"drift_median": {str(k): float(np.median(drift[:, k])) for k in (5, 10, 20, 40) if k <= T},
+               "final_distance_median": float(np.median(final)), "within_0.2m": float(np.mean(final <= 0.2))}
+        if walker:
+            row["fall_rate"] = float(np.mean(roots[..., 2].min(axis=1) / ch.standing_height < args.fall_ratio))
+        return row
+
+    def report(name, row):
+        falls = f"falls {row['fall_rate']:.2f}, " if walker else ""
+        drift = " / ".join(f"{v:.3f}" for v in row["drift_median"].values())
+        extra = "".join(f", {k} {row[k]:.3g}" for k in ("train_error", "samples", "seconds") if k in row)
+        print(f"  {name:>28}: {falls}drift {drift}, final {row['final_distance_median']:.3f}, "
+              f"within {row['within_0.2m']:.2f}{extra}", flush=True)
+        result["rows"].append({"name": name, **row})
+
+    @jax.jit
+    def policy_rollouts(pol):
+        def one(xi, p):
+            return mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, args.iterations,
+                                          policy=(cfg.policy, pol))
+        return jax.vmap(one, in_axes=(0, axes_p))(x, params)
+
+    def fit(pol, inputs, targets, key):
+        opt_state = regression.optimizer(rconfig).init(pol.net)
+        k_noise, k_pass = jax.random.split(key)
+        eps = noise * jax.random.normal(k_noise, inputs.shape, inputs.dtype)
+        samples = regression.Samples(inputs + eps, targets)
+        out = jax.jit(lambda p, o, s, k: regression.regression_pass(cfg.policy, rconfig, p, o, s, k, 1.0, 0.0))(
+            pol, opt_state, samples, k_pass)
+        err = float(regression.error(cfg.policy, out.policy, regression.Samples(inputs, targets)))
+        return out.policy, err
+
+    def labelled(roll):
+        ok = np.array(jnp.isfinite(roll.cost) & (roll.cost <= args.max_cost_ratio * own_cost[:, None] + 1.0))
+        ok &= np.all(np.isfinite(np.asarray(roll.labels)), axis=-1)
+        ratio = np.asarray(roll.cost) / np.asarray(own_cost)[:, None]
+        off = np.asarray(roll.labels) - np.asarray(a_bar)  # label − ā at the same (segment, t)
+        print(f"    re-plan cost / X̄'s: median {np.nanmedian(ratio):.3g}, 90 % {np.nanpercentile(ratio, 90):.3g}; "
+              f"kept {int(ok.sum())} of {ok.size}; ‖a* − ā‖ median: " + ", ".join(
+                  f"{g} {np.median(np.linalg.norm(off[..., idx], axis=-1)[ok]) if ok.any() else np.nan:.3g}"
+                  f" (‖ā‖ {np.median(np.linalg.norm(np.asarray(a_bar)[..., idx], axis=-1)):.3g})"
+                  for g, idx in a_groups.items()))
+        return np.asarray(roll.states)[ok], np.asarray(roll.labels)[ok]
+
+    print(f"{N} training segments of {T} steps; labels from {args.iterations} LM iterations per re-plan; "
+          f"{args.epochs} epochs per fit; round 0's data: "
+          + ("X̄'s samples" if args.source == "trajectories" else "re-planning's own executions (MPC)"), flush=True)
+    t0 = time.perf_counter()
+    expert = jax.jit(jax.vmap(lambda xi, p: mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p,
+                                                                args.iterations), in_axes=(0, axes_p)))(x, params)
+    report("re-planning acts (MPC)", {**summarise(expert.q), "seconds": time.perf_counter() - t0})
+    if args.source == "trajectories":
+        inputs = np.asarray(s_bar.reshape(-1, s_bar.shape[-1]))
+        targets = np.asarray(a_bar.reshape(-1, a_bar.shape[-1]))
+    else:
+        inputs, targets = labelled(expert)
+
+    key = jax.random.PRNGKey(args.seed)
+    pol = state.policy
+    if args.checkpoint_row:
+        t0 = time.perf_counter()
+        report("checkpoint's policy", {**summarise(policy_rollouts(pol).q), "seconds": time.perf_counter() - t0})
+    for k in range(args.rounds + 1):
+        key, sub = jax.random.split(key)
+        t0 = time.perf_counter()
+        pol, err = fit(pol, jnp.asarray(inputs), jnp.asarray(targets), sub)
+        t_fit = time.perf_counter() - t0
+        roll = policy_rollouts(pol)
+        name = "behaviour cloning" if k == 0 else f"DAgger round {k}"
+        new_inputs, new_targets = labelled(roll)
+        report(name, {**summarise(roll.q), "train_error": err, "samples": int(inputs.shape[0]),
+                      "fit_seconds": t_fit, "seconds": time.perf_counter() - t0})
+        inputs = np.concatenate([inputs, new_inputs])
+        targets = np.concatenate([targets, new_targets])
+    run_analysis.write(args, "dagger.json", result)
+
+
+if __name__ == "__main__":
+    main()

@@ -41,6 +41,8 @@ def main():
     ap.add_argument("--source", choices=("replanning", "trajectories"), default="replanning",
                     help="round 0's data: re-planning's own executions, or X̄'s samples")
     ap.add_argument("--checkpoint-row", action="store_true", help="also score the checkpoint's own policy")
+    ap.add_argument("--fresh", type=int, nargs=2, default=None, metavar=("HIDDEN", "LAYERS"),
+                    help="a new network of this size, its normaliser from round 0's data (default: the checkpoint's)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
@@ -55,6 +57,7 @@ def main():
     from cio_jax.evaluation import evaluate
     from cio_jax.execution import mpc
     from cio_jax.joint import coupling, outer, regression, replanning
+    from cio_jax.joint import policy as policy_lib
 
     ch, cfg = setup.ch, setup.config
     T, n_mem = cfg.horizon, cfg.n_memory
@@ -84,6 +87,8 @@ def main():
     result = {"checkpoint": args.checkpoint, "n_segments": N, "horizon": T, "iterations": args.iterations,
               "epochs": args.epochs, "learning_rate": rconfig.learning_rate, "noise": noise, "rows": []}
 
+    pconfig = cfg.policy
+
     def summarise(q):
         roots = evaluate.root_positions(ch, np.asarray(q))
         ref = evaluate.root_positions(ch, np.asarray(x.q))
@@ -107,7 +112,7 @@ def main():
     def policy_rollouts(pol):
         def one(xi, p):
             return mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, args.iterations,
-                                          policy=(cfg.policy, pol))
+                                          policy=(pconfig, pol))
         return jax.vmap(one, in_axes=(0, axes_p))(x, params)
 
     def fit(pol, inputs, targets, key):
@@ -115,9 +120,9 @@ def main():
         k_noise, k_pass = jax.random.split(key)
         eps = noise * jax.random.normal(k_noise, inputs.shape, inputs.dtype)
         samples = regression.Samples(inputs + eps, targets)
-        out = jax.jit(lambda p, o, s, k: regression.regression_pass(cfg.policy, rconfig, p, o, s, k, 1.0, 0.0))(
+        out = jax.jit(lambda p, o, s, k: regression.regression_pass(pconfig, rconfig, p, o, s, k, 1.0, 0.0))(
             pol, opt_state, samples, k_pass)
-        err = float(regression.error(cfg.policy, out.policy, regression.Samples(inputs, targets)))
+        err = float(regression.error(pconfig, out.policy, regression.Samples(inputs, targets)))
         return out.policy, err
 
     def labelled(roll):
@@ -147,6 +152,11 @@ def main():
 
     key = jax.random.PRNGKey(args.seed)
     pol = state.policy
+    if args.fresh:
+        pconfig = dataclasses.replace(cfg.policy, hidden=args.fresh[0], layers=args.fresh[1])
+        norm = policy_lib.normalizer(jnp.asarray(inputs), jnp.asarray(targets), pconfig.std_floor)
+        key, sub = jax.random.split(key)
+        pol = policy_lib.init(pconfig, sub, inputs.shape[1], targets.shape[1], norm=norm)
     if args.checkpoint_row:
         t0 = time.perf_counter()
         report("checkpoint's policy", {**summarise(policy_rollouts(pol).q), "seconds": time.perf_counter() - t0})

@@ -16,7 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from cio_jax.checks import at_least, in_choices, positive
 from cio_jax.cli.common import hydra_entry, write_json
-from cio_jax.config.build import build_weights
+from cio_jax.config.build import build_weights, character_spec
 from cio_jax.config.runtime import configure_jax
 
 
@@ -29,7 +29,6 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     from cio_jax.cio import tasks as tasks_mod
     from cio_jax.model import render
     from cio_jax.model.character import load_character
-    from cio_jax.model.characters import spec_by_name
 
     at_least("n_tasks", cfg.n_tasks, 1)
     at_least("horizon", cfg.horizon, 2)
@@ -39,7 +38,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     positive("distance", cfg.distance)  # the goals' distance: finite (a NaN goal fails here, not in XLA)
     in_choices("render.format", cfg.render.format, ("gif", "mp4"))
     try:
-        ch = load_character(spec_by_name(cfg.character), cfg.timestep)
+        ch = load_character(character_spec(cfg), cfg.timestep)
     except ValueError as e:
         raise SystemExit(f"config error: {e}") from None
     for note in ch.notes:

@@ -54,6 +54,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     metrics_path = out_dir / "metrics.jsonl"
     resolved = OmegaConf.to_container(cfg, resolve=True)
     resolved["policy_frame"] = setup.ch.spec.policy_frame  # the checkpoint's frame, whatever the default later
+    resolved["start_pose"] = setup.ch.spec.start_pose  # and its start pose (cio-eval, cio-play rebuild it)
     train_s_before = 0.0
     if cfg.resume and ckpt_path.is_file():
         template = outer.init_state(setup, jax.random.PRNGKey(0))

@@ -2,6 +2,7 @@
 
     compose(name, overrides)        the Hydra config of cio-<name> (optimize | train | eval), as the CLI composes it
     build_weights(overrides)        CostWeights from a `weights:` mapping
+    character_spec(cfg)             the CharacterSpec of `character`, with the spec fields the config overrides
     build_setup(cfg)                (outer.Setup, ExecConfig) of a training config
     load_run(checkpoint, execution) (config, setup, ExecConfig, TrainState, meta) of a saved run
 
@@ -56,6 +57,22 @@ def build_weights(overrides) -> CostWeights:  # noqa: F821
         raise ConfigError(str(e)) from None
 
 
+def character_spec(cfg):
+    """The `CharacterSpec` of `cfg.character` (one of ours or a spec file), with the spec
+    fields that a config may set at its top level replaced where given (not null):
+    `policy_frame` (cio-train) and `start_pose` (cio-optimize, cio-train). Their values
+    are checked by `load_character`."""
+    from cio_jax.model.characters import spec_by_name
+
+    spec = spec_by_name(cfg.character)
+    changes = {}
+    for key in ("policy_frame", "start_pose"):
+        value = OmegaConf.select(cfg, key, default=None)
+        if value is not None:
+            changes[key] = str(value)
+    return dataclasses.replace(spec, **changes)
+
+
 def build_setup(cfg):
     """The library objects of a training config: (outer.Setup, execute.ExecConfig)."""
     import jax
@@ -65,18 +82,13 @@ def build_setup(cfg):
     from cio_jax.experimental.goal_tangents import GoalTangents
     from cio_jax.joint import outer, policy, regression, segments
     from cio_jax.model.character import load_character
-    from cio_jax.model.characters import spec_by_name
 
     cfg = cfg if isinstance(cfg, DictConfig) else OmegaConf.create(cfg)
     try:
         for name in ("n_trials", "outer_iterations", "horizon"):
             at_least(name, cfg[name], 1)
         at_least("n_branches", cfg.n_branches, 0)
-        spec = spec_by_name(cfg.character)
-        frame = OmegaConf.select(cfg, "policy_frame", default=None)
-        if frame is not None:
-            spec = dataclasses.replace(spec, policy_frame=str(frame))
-        ch = load_character(spec, OmegaConf.select(cfg, "timestep", default=None))
+        ch = load_character(character_spec(cfg), OmegaConf.select(cfg, "timestep", default=None))
         weights = build_weights(cfg.weights)
         ocfg = outer.OuterConfig(horizon=cfg.horizon, policy=policy.PolicyConfig(**_plain(cfg.policy)),
                                  regression=regression.RegressionConfig(**_plain(cfg.regression)),

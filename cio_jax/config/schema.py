@@ -105,6 +105,7 @@ class OptimizeSettings:
 
     character: str = "biped"  # one of ours, or path/to/spec.yaml (cio_jax/model/characters/__init__.py)
     timestep: Optional[float] = None  # Δt (s) of the optimisation; null: the character spec's (50 ms)
+    start_pose: Optional[str] = None  # reference | stand (the stance nearest it, model/standing.py); null: the spec's
     seed: int = 0
     n_tasks: int = 16
     horizon: int = OuterConfig.horizon  # T steps of the model timestep (50 ms)
@@ -132,6 +133,7 @@ class TrainSettings:
     ablation_name: str = "full"
     seed: int = 0
     policy_frame: Optional[str] = None  # goal | body; null: the character's own
+    start_pose: Optional[str] = None  # reference | stand (the stance nearest it, model/standing.py); null: the spec's
     horizon: int = OuterConfig.horizon
     distance: float = 1.0
     max_heading_offset_deg: float = 45.0

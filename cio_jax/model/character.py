@@ -88,6 +88,10 @@ class CharacterSpec:
         preferred direction, e.g. a neutrally buoyant swimmer: then one trajectory teaches
         the policy every rotated copy of itself).
       keyframe: name of the reference (standing) keyframe; `None` uses `qpos0`.
+      start_pose: "reference" (the keyframe's pose, or `qpos0`: the start of every task) or
+        "stand" (the standing pose nearest it, `standing.py`: contact points on the ground,
+        the rest clear of it, the root upright; for published models whose reference pose
+        is no stance). A note says what "stand" did.
       timestep: Δt (s) of the optimisation and of the execution. It replaces the model's
         own `opt.timestep` (a note says so when they differ: published models often step
         at 2–10 ms, while the method's trajectories are T steps of 50 ms).
@@ -104,6 +108,7 @@ class CharacterSpec:
     max_goal_elevation_deg: float = 90.0
     policy_frame: str = "goal"
     keyframe: str | None = None
+    start_pose: str = "reference"
     timestep: float = 0.05
 
 
@@ -115,7 +120,7 @@ class Character:
     name: str
     mj_model: mujoco.MjModel
     mjx_model: mjx.Model
-    reference_qpos: np.ndarray  # [nq]
+    reference_qpos: np.ndarray  # [nq] the start pose: the keyframe's (or qpos0), or the stance nearest it
     root_body: int
     root_dofs: np.ndarray  # [6] (free) or [k] (planar)
     actuated_dofs: np.ndarray
@@ -128,7 +133,7 @@ class Character:
     total_mass: float
     standing_height: float  # root body height in the reference pose
     length_scale: float  # h in the torque unit m g h: standing height, or half the model extent if floating
-    notes: tuple[str, ...] = ()  # model options the loader overrode, parts it left out (the CLIs print them)
+    notes: tuple[str, ...] = ()  # model options the loader overrode, parts it left out, the start pose (the CLIs print them)
 
     @property
     def nq(self) -> int:
@@ -201,6 +206,8 @@ def load_character(spec: CharacterSpec, timestep: float | None = None) -> Charac
         raise SpecError(f"goal_space: must be 'horizontal' or '3d', got {spec.goal_space!r}")
     if not 0 <= spec.max_goal_elevation_deg <= 90:
         raise SpecError(f"max_goal_elevation_deg: must be in [0, 90] degrees, got {spec.max_goal_elevation_deg}")
+    if spec.start_pose not in ("reference", "stand"):
+        raise SpecError(f"start_pose: must be 'reference' or 'stand', got {spec.start_pose!r}")
     if spec.policy_frame not in ("goal", "body"):
         raise SpecError(f"policy_frame: must be 'goal' or 'body', got {spec.policy_frame!r}")
     if spec.policy_frame == "body" and spec.goal_space != "3d":
@@ -312,10 +319,7 @@ def load_character(spec: CharacterSpec, timestep: float | None = None) -> Charac
         lim_adr.append(int(model.jnt_qposadr[j]))
         lim_rng.append(np.array(model.jnt_range[j], dtype=np.float64))
 
-    data = mujoco.MjData(model)
-    data.qpos[:] = qref
-    mujoco.mj_kinematics(model, data)
-    standing_height = float(data.xpos[root_body][2])
+    standing_height = _root_height(model, qref, root_body)
 
     from cio_jax.model import rigid_body  # here: rigid_body reads the Character type
 
@@ -334,7 +338,7 @@ def load_character(spec: CharacterSpec, timestep: float | None = None) -> Charac
     model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(mujoco.mjtDisableBit.mjDSBL_LIMIT)
     mjx_model = mjx.put_model(model)
     name = path.stem
-    return Character(
+    ch = Character(
         spec=spec,
         name=name,
         mj_model=model,
@@ -354,3 +358,22 @@ def load_character(spec: CharacterSpec, timestep: float | None = None) -> Charac
         length_scale=standing_height if standing_height > 0.05 else 0.5 * float(model.stat.extent),
         notes=tuple(notes),
     )
+    if spec.start_pose == "stand":
+        from cio_jax.model import standing  # here: standing reads the Character type
+
+        stance = standing.stand(ch)
+        height = _root_height(model, stance.qpos, root_body)
+        ch = dataclasses.replace(ch, reference_qpos=stance.qpos, standing_height=height,
+                                 length_scale=height if height > 0.05 else 0.5 * float(model.stat.extent),
+                                 notes=ch.notes + (stance.note,))
+        if not stance.converged or stance.on_ground < stance.n_contacts:
+            warnings.warn(f"{path.name}: {stance.note}", ModelOptionWarning, stacklevel=2)
+    return ch
+
+
+def _root_height(model: mujoco.MjModel, q: np.ndarray, root_body: int) -> float:
+    """The root body's height (m) at pose q."""
+    data = mujoco.MjData(model)
+    data.qpos[:] = q
+    mujoco.mj_kinematics(model, data)
+    return float(data.xpos[root_body][2])

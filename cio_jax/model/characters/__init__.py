@@ -9,6 +9,7 @@ The YAML file's keys are `CharacterSpec`'s fields plus `kind`:
     contact_points:                # mappings with ContactPoint's fields
       - {name: left_toe, geom: left_foot, pos: [0.1, 0, -0.02]}
     timestep: 0.05                 # the optimisation step (s); the model's own is overridden
+    start_pose: stand              # reference (default: the keyframe or qpos0) | stand (the stance nearest it)
     kind: walker                   # walker | swimmer | flyer: which experiment's weights and criteria
 
 `kind` also sets the default `goal_space` (walker: horizontal, swimmer and flyer: 3d) and,

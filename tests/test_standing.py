@@ -1,0 +1,205 @@
+"""`start_pose: stand` (model/standing.py): a model whose reference pose is no stance starts
+from the standing pose nearest it. A quadruped with its legs spread flat in the air at
+`qpos0` stands on all four feet, a biped whose feet float 0.1 m is lowered onto them, and
+a bad value names the field and the allowed ones.
+
+Each stand compiles one small Levenberg–Marquardt solve (seconds; the persistent cache
+makes re-runs cheap). The geoms' lowest points are computed here again, from MuJoCo's own
+kinematics and the shapes (spheres and capsules), independently of standing._lowest."""
+
+import dataclasses
+import textwrap
+import warnings
+
+import mujoco
+import numpy as np
+import pytest
+
+from cio_jax.config.build import character_spec, compose
+from cio_jax.model.character import ModelOptionWarning, SpecError, load_character
+from cio_jax.model.characters import SWIMMER, load_spec_file
+
+TOL = 1e-3  # m: the contact points' heights, and how far below the floor anything may reach
+
+# Legs along ±y at the torso's corners, hip and knee hinges about x (positive angles turn a
+# leg down), a sphere foot at each leg's end; at qpos0 the legs lie flat, feet 0.5 m up.
+_LEG = """
+      <body pos="{x} {y} 0">
+        <joint name="hip_{n}" type="hinge" axis="{a} 0 0" range="-30 100"/>
+        <geom name="thigh_{n}" type="capsule" fromto="0 0 0 0 {l} 0" size="0.03"/>
+        <body pos="0 {l} 0">
+          <joint name="knee_{n}" type="hinge" axis="{a} 0 0" range="-10 120"/>
+          <geom name="shin_{n}" type="capsule" fromto="0 0 0 0 {l} 0" size="0.025"/>
+          <geom name="foot_{n}" type="sphere" pos="0 {l} 0" size="0.03"/>
+        </body>
+      </body>"""
+LEGS = (("fl", 0.2, 1), ("fr", 0.2, -1), ("hl", -0.2, 1), ("hr", -0.2, -1))
+QUADRUPED_XML = f"""
+<mujoco model="sprawl">
+  <compiler angle="degree"/>
+  <option timestep="0.05"/>
+  <worldbody>
+    <geom name="floor" type="plane" size="5 5 0.1"/>
+    <body name="torso" pos="0 0 0.5">
+      <freejoint name="root"/>
+      <geom name="torso" type="box" size="0.25 0.1 0.05"/>
+      {"".join(_LEG.format(n=n, x=x, y=0.1 * s, a=-s, l=0.2 * s) for n, x, s in LEGS)}
+    </body>
+  </worldbody>
+</mujoco>
+"""
+# each foot's point: the sphere's pole along its leg (the geom's frame is the shin's)
+QUADRUPED_YAML = "xml: sprawl.xml\nroot_joints: [root]\nkind: walker\nstart_pose: stand\ncontact_points:\n" + "".join(
+    f"  - {{name: {n}, geom: foot_{n}, pos: [0, {0.03 * s}, 0]}}\n" for n, _, s in LEGS)
+
+# test_third_party's walker with its torso 0.1 m higher and away from the origin: straight
+# legs, the tips of the shins' caps 0.1 m above the floor
+BIPED_XML = """
+<mujoco model="floating_walker">
+  <option timestep="0.05"/>
+  <worldbody>
+    <geom name="floor" type="plane" size="5 5 0.1"/>
+    <body name="torso" pos="0.3 -0.2 0.885">
+      <freejoint name="root"/>
+      <geom name="torso_geom" type="capsule" fromto="0 -0.08 0 0 0.08 0" size="0.07"/>
+      <body pos="0 0.1 0">
+        <joint name="hip_l" type="hinge" axis="0 1 0" range="-60 60"/>
+        <geom name="thigh_l" type="capsule" fromto="0 0 0 0 0 -0.35" size="0.04"/>
+        <body pos="0 0 -0.35">
+          <joint name="knee_l" type="hinge" axis="0 1 0" range="0 120"/>
+          <geom name="shin_l" type="capsule" fromto="0 0 0 0 0 -0.4" size="0.035"/>
+        </body>
+      </body>
+      <body pos="0 -0.1 0">
+        <joint name="hip_r" type="hinge" axis="0 1 0" range="-60 60"/>
+        <geom name="thigh_r" type="capsule" fromto="0 0 0 0 0 -0.35" size="0.04"/>
+        <body pos="0 0 -0.35">
+          <joint name="knee_r" type="hinge" axis="0 1 0" range="0 120"/>
+          <geom name="shin_r" type="capsule" fromto="0 0 0 0 0 -0.4" size="0.035"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+BIPED_YAML = """
+xml: walker.xml
+root_joints: [root]
+kind: walker
+start_pose: stand
+contact_points:
+  - {name: foot_l, geom: shin_l, pos: [0, 0, -0.235]}
+  - {name: foot_r, geom: shin_r, pos: [0, 0, -0.235]}
+"""
+
+
+def _load(tmp_path, xml_name, xml, yaml, **changes):
+    (tmp_path / xml_name).write_text(xml)
+    path = tmp_path / "spec.yaml"
+    path.write_text(textwrap.dedent(yaml))
+    spec = dataclasses.replace(load_spec_file(path), **changes)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ModelOptionWarning)
+        ch = load_character(spec)
+    failed = [str(w.message) for w in caught if "start pose" in str(w.message)]
+    assert not failed, failed  # a stand that leaves a point off the ground, or a geom below it, warns
+    return ch
+
+
+def _pose(ch, q):
+    d = mujoco.MjData(ch.mj_model)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(ch.mj_model, d)
+    return d
+
+
+def _contact_heights(ch, d):
+    b = ch.contact_body
+    return (d.xpos[b] + np.einsum("cij,cj->ci", d.xmat[b].reshape(-1, 3, 3), ch.contact_local_pos))[:, 2]
+
+
+def _lowest_points(ch, d) -> dict:
+    """Each non-plane geom's lowest point (m): spheres, capsules (both cap ends) and boxes."""
+    m, out = ch.mj_model, {}
+    for g in range(m.ngeom):
+        t, size, z, rot = m.geom_type[g], m.geom_size[g], d.geom_xpos[g], d.geom_xmat[g].reshape(3, 3)
+        if t == mujoco.mjtGeom.mjGEOM_SPHERE:
+            out[m.geom(g).name] = z[2] - size[0]
+        elif t == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            ends = [z + s * size[1] * rot[:, 2] for s in (-1, 1)]
+            out[m.geom(g).name] = min(e[2] for e in ends) - size[0]
+        elif t == mujoco.mjtGeom.mjGEOM_BOX:
+            corners = [z + rot @ ((2 * np.array(s) - 1) * size) for s in np.ndindex(2, 2, 2)]
+            out[m.geom(g).name] = min(c[2] for c in corners)
+    return out
+
+
+def test_a_quadruped_with_its_legs_flat_in_the_air_stands_on_four_feet(tmp_path):
+    ch = _load(tmp_path, "sprawl.xml", QUADRUPED_XML, QUADRUPED_YAML)
+    m = ch.mj_model
+    before = _pose(ch, m.qpos0)
+    np.testing.assert_allclose(_contact_heights(ch, before), 0.5, atol=1e-9)  # qpos0: no stance
+
+    after = _pose(ch, ch.reference_qpos)
+    heights = _contact_heights(ch, after)
+    assert np.all(np.abs(heights) <= TOL), heights
+    lowest = _lowest_points(ch, after)
+    assert min(lowest.values()) >= -TOL, lowest  # nothing below the floor, the feet included
+    assert lowest["torso"] > 0.02, lowest  # the legs carry the body
+    np.testing.assert_allclose(ch.reference_qpos[:2], 0.0, atol=1e-12)  # root x, y kept
+    np.testing.assert_allclose(after.xmat[ch.root_body].reshape(3, 3)[:, 2], [0, 0, 1], atol=1e-3)  # upright
+    com = np.sum(m.body_mass[:, None] * after.xipos, 0) / m.body_mass.sum()
+    feet = after.xpos[ch.contact_body] + np.einsum("cij,cj->ci", after.xmat[ch.contact_body].reshape(-1, 3, 3),
+                                                   ch.contact_local_pos)
+    np.testing.assert_allclose(com[:2], feet[:, :2].mean(0), atol=1e-3)  # over the support
+    hinges = ch.reference_qpos[7:]
+    low, high = ch.limited_range.T
+    assert np.all(hinges >= low) and np.all(hinges <= high)
+    assert np.all(hinges > 0.2), np.degrees(hinges)  # the legs turned down, all four alike
+    np.testing.assert_allclose(hinges, hinges[0], atol=1e-3)
+    assert ch.standing_height == pytest.approx(after.xpos[ch.root_body][2])
+    note = ch.notes[-1]
+    assert note.startswith("start pose: root lowered ") and "4 of 4 contact points on the ground" in note, note
+    assert "nothing else below it" in note and "not converged" not in note, note
+
+
+def test_a_biped_whose_feet_float_is_lowered_onto_them(tmp_path):
+    ch = _load(tmp_path, "walker.xml", BIPED_XML, BIPED_YAML)
+    before = _contact_heights(ch, _pose(ch, ch.mj_model.qpos0))
+    np.testing.assert_allclose(before, 0.1, atol=1e-9)
+    after = _pose(ch, ch.reference_qpos)
+    assert np.all(np.abs(_contact_heights(ch, after)) <= TOL)
+    assert min(_lowest_points(ch, after).values()) >= -TOL
+    q0 = ch.mj_model.qpos0
+    assert ch.reference_qpos[2] == pytest.approx(q0[2] - 0.1, abs=TOL)  # lowered 0.1 m ...
+    np.testing.assert_allclose(ch.reference_qpos[:2], q0[:2], atol=1e-12)  # ... straight down
+    np.testing.assert_allclose(ch.reference_qpos[3:], q0[3:], atol=1e-2)  # the pose kept: it stood
+    assert "start pose: root lowered 0.100 m, 2 of 2 contact points on the ground" in ch.notes[-1]
+    # the reference start, the default, is the model's own pose
+    ref = _load(tmp_path, "walker.xml", BIPED_XML, BIPED_YAML, start_pose="reference")
+    np.testing.assert_array_equal(ref.reference_qpos, q0)
+    assert not any(n.startswith("start pose") for n in ref.notes)
+
+
+@pytest.mark.parametrize("value", ["sit", "Stand", None])
+def test_a_bad_start_pose_names_the_field_and_the_values(tmp_path, value):
+    with pytest.raises(SpecError, match=rf"start_pose: must be 'reference' or 'stand', got {value!r}"):
+        _load(tmp_path, "walker.xml", BIPED_XML, BIPED_YAML, start_pose=value)
+
+
+def test_stand_needs_contact_points():
+    with pytest.raises(SpecError, match=r"start_pose: 'stand' needs contact points .* 'swimmer' has none"):
+        load_character(dataclasses.replace(SWIMMER, start_pose="stand"))
+
+
+def test_start_pose_is_a_command_line_override(tmp_path):
+    (tmp_path / "walker.xml").write_text(BIPED_XML)
+    path = tmp_path / "spec.yaml"
+    path.write_text(textwrap.dedent(BIPED_YAML).replace("start_pose: stand\n", ""))
+    for name in ("optimize", "train"):
+        assert character_spec(compose(name, [f"character={path}"])).start_pose == "reference"
+        cfg = compose(name, [f"character={path}", "start_pose=stand"])
+        assert character_spec(cfg).start_pose == "stand"
+        bad = character_spec(compose(name, [f"character={path}", "start_pose=sit"]))
+        with pytest.raises(SpecError, match=r"start_pose: must be 'reference' or 'stand', got 'sit'"):
+            load_character(bad)

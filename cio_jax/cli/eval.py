@@ -9,7 +9,12 @@ Writes into the Hydra run dir:
                   with the policy and by replaying the optimised actions (fit vs. execution),
                   and `hard_physics`: the same test rollouts in MuJoCo's own mj_step (hard
                   contacts, no root force; `execution/hard_physics.py`), with the top level's
-                  keys (success_rate, fall_rate, joint_position_error, …)
+                  keys (success_rate, fall_rate, joint_position_error, …) and `timing`
+                  (compile_s, run_s, control_step_ms: one control step of all the rollouts,
+                  rollout_step_ms: that over the rollouts);
+                  `mjx` (execution.mode=mjx only): the same rollouts and keys in MJX's step
+                  (`execution/mjx_physics.py`, all rollouts in one jitted call; its step_ms is
+                  the amortised rollout_step_ms), and `speedup_vs_mujoco` (C run_s / MJX run_s)
     errors.png    training error (from the run's metrics.jsonl) and test joint position error
                   over outer iterations
     rollouts.gif  a few rollouts (in `execution.mode`); the green goal jumps at `switch_step`
@@ -131,8 +136,8 @@ def _hard_physics(setup, ecfg, state, cases, ref, n_ref: int, success_radius: fl
 
     ch, ocfg = setup.ch, setup.config
     t0 = time.perf_counter()
-    ro = hard_physics.rollouts(ch, ocfg.policy, state.policy, cases.q_init, cases.goals, cases.headings,
-                               ecfg.substeps, ocfg.n_memory)
+    ro, compile_s, run_s = hard_physics.timed_rollouts(ch, ocfg.policy, state.policy, cases.q_init, cases.goals,
+                                                       cases.headings, ecfg.substeps, ocfg.n_memory)
     rollout_s = time.perf_counter() - t0
     rm = evaluate.rollout_metrics(ch, ro, cases, success_radius, fall_ratio)
     diverged = ro.info.diverged[:, -1]
@@ -144,11 +149,49 @@ def _hard_physics(setup, ecfg, state, cases, ref, n_ref: int, success_radius: fl
     walker = ch.spec.goal_space == "horizontal"
     summary = {"substeps": ecfg.substeps, **_rollout_summary(rm, jpe, n_ref, step_ms, walker, first_reached),
                "actuators_clipped": float(np.mean(ro.info.clipped)), "diverged_rate": float(np.mean(diverged)),
-               "rollouts_s": rollout_s}
+               "rollouts_s": rollout_s, "timing": _timing(compile_s, run_s, *np.shape(cases.goals)[:2])}
     print(f"[cio-eval] hard physics (MuJoCo mj_step, {ecfg.substeps} substeps): success "
           f"{summary['success_rate']:.2f}, falls {summary['fall_rate']}, joint position error "
           f"{summary['joint_position_error']['mean']:.4f} rad, root force it lacked {summary['root_force_ratio']:.3f} "
           f"m g, control step {step_ms:.2f} ms", flush=True)
+    return {"summary": summary, "rollout": ro}
+
+
+def _timing(compile_s: float, run_s: float, n_rollouts: int, steps: int) -> dict:
+    """The rollouts' timing, compile apart: one control step of all of them, and per rollout."""
+    return {"compile_s": compile_s, "run_s": run_s, "n_rollouts": n_rollouts, "steps": steps,
+            "control_step_ms": 1e3 * run_s / steps, "rollout_step_ms": 1e3 * run_s / (steps * n_rollouts)}
+
+
+def _mjx_physics(setup, ecfg, cases, state, ref, n_ref: int, success_radius: float, fall_ratio: float,
+                 mujoco_run_s: float) -> dict:
+    """The same test rollouts in MJX (`mjx_physics.timed_rollouts`, one jitted call for all):
+    eval.json's `mjx`, with `hard_physics`' keys."""
+    from cio_jax.evaluation import evaluate
+    from cio_jax.execution import mjx_physics
+
+    ch, ocfg = setup.ch, setup.config
+    t0 = time.perf_counter()
+    timed = mjx_physics.timed_rollouts(ch, ocfg.policy, state.policy, cases.q_init, cases.goals, cases.headings,
+                                       ecfg.substeps, ocfg.n_memory)
+    rollout_s = time.perf_counter() - t0
+    ro = timed.rollout
+    rm = evaluate.rollout_metrics(ch, ro, cases, success_radius, fall_ratio)
+    diverged = ro.info.diverged[:, -1]
+    rm = rm._replace(success=rm.success & ~diverged)
+    jpe = evaluate.joint_position_error(ch, ro.q[:n_ref], ref.q)
+    timing = _timing(timed.compile_s, timed.run_s, *np.shape(cases.goals)[:2])
+    first_reached = float(np.mean(rm.first_goal_distance <= success_radius))
+    walker = ch.spec.goal_space == "horizontal"
+    summary = {"substeps": ecfg.substeps,
+               **_rollout_summary(rm, jpe, n_ref, timing["rollout_step_ms"], walker, first_reached),
+               "actuators_clipped": float(np.mean(ro.info.clipped)), "diverged_rate": float(np.mean(diverged)),
+               "rollouts_s": rollout_s, "timing": timing, "speedup_vs_mujoco": mujoco_run_s / timed.run_s}
+    print(f"[cio-eval] MJX hard physics ({ecfg.substeps} substeps): success {summary['success_rate']:.2f}, falls "
+          f"{summary['fall_rate']}, joint position error {summary['joint_position_error']['mean']:.4f} rad; "
+          f"{timing['n_rollouts']} rollouts in {timed.run_s:.2f} s (compile {timed.compile_s:.1f} s apart): "
+          f"{timing['control_step_ms']:.1f} ms a control step of all, {summary['speedup_vs_mujoco']:.2f}× "
+          f"MuJoCo C's {mujoco_run_s:.2f} s", flush=True)
     return {"summary": summary, "rollout": ro}
 
 
@@ -245,11 +288,17 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     }
     hard = _hard_physics(setup, ecfg, state, cases, ref, n_ref, cfg.success_radius, cfg.fall_ratio)
     result["hard_physics"] = hard["summary"]
+    mjx_run = None
+    if ecfg.mode == "mjx":
+        mjx_run = _mjx_physics(setup, ecfg, cases, state, ref, n_ref, cfg.success_radius, cfg.fall_ratio,
+                               hard["summary"]["timing"]["run_s"])
+        result["mjx"] = mjx_run["summary"]
     write_json(out_dir / "eval.json", result)
     if cfg.render.n_rollouts > 0:
         k = min(cfg.render.n_rollouts, cfg.n_rollouts)
         goals = np.concatenate([np.asarray(cases.goals[:k, :1]), np.asarray(cases.goals[:k])], axis=1)
-        shown = hard["rollout"].q if ecfg.mode == "mujoco" else ro.q  # the video shows execution.mode
+        # the video shows execution.mode
+        shown = {"mujoco": hard["rollout"].q, "mjx": mjx_run["rollout"].q if mjx_run else None}.get(ecfg.mode, ro.q)
         frames = render.render_trajectories(ch, np.asarray(shown[:k]), goals, k, cfg.render.width, cfg.render.height)
         video = render.save_video(frames, str(out_dir / f"rollouts.{cfg.render.format}"), fps=1.0 / ch.dt)
         print(f"[cio-eval] video: {video}", flush=True)

@@ -34,7 +34,7 @@ from cio_jax.model import configuration, physics
 from cio_jax.model.character import Character
 from cio_jax.model.trajectory import Trajectory
 
-MODES = ("soft", "mujoco")
+MODES = ("soft", "mujoco", "mjx")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,8 +42,9 @@ class ExecConfig:
     iterations: int = 4  # Gauss–Newton iterations per control step
     track_weight: float = 10.0  # w: weight of following the policy (action units)
     damping: float = 1e-6  # Levenberg damping (relative to diag(JᵀJ))
-    mode: str = "soft"  # "soft": this T = 1 solve; "mujoco": torques through mj_step (`hard_physics.py`)
-    substeps: int = 40  # mode "mujoco": MuJoCo steps per control step (1.25 ms: stable for a falling biped)
+    mode: str = "soft"  # "soft": this T = 1 solve; "mujoco": torques through mj_step (`hard_physics.py`);
+    # "mjx": the same through MJX's step, all rollouts in one jitted call (`mjx_physics.py`)
+    substeps: int = 40  # modes "mujoco", "mjx": MuJoCo steps per control step (1.25 ms: stable for a falling biped)
 
     def validate(self) -> ExecConfig:
         in_choices("execution.mode", self.mode, MODES)

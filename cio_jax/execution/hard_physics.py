@@ -24,6 +24,10 @@ controller commanded; MuJoCo's contact forces do not sit at the contact points).
     torque_fn(ch, pconfig, n_memory)                jit: (policy, state, goal, heading) → Desired
     rollouts(ch, pconfig, pol, q0 [R, nq], goals [R, K, 3], headings [R, K], substeps, n_memory)
                                                     → execute.Rollout with HardStepInfo [R, K]
+    timed_rollouts(...)                             the same, → (Rollout, compile_s, run_s)
+
+`execution.mode=mjx` (`mjx_physics.py`) runs this control law in MJX, every rollout in one
+jitted call.
 """
 
 from __future__ import annotations
@@ -124,7 +128,8 @@ def actuation(model: mujoco.MjModel) -> Actuation:
     """Joint motors only (`trntype` joint): their dof, gear and control range."""
     bad = [i for i in range(model.nu) if model.actuator_trntype[i] != mujoco.mjtTrn.mjTRN_JOINT]
     if bad:
-        raise ValueError(f"execution.mode=mujoco: actuators {bad} do not drive a joint; only joint motors are supported")
+        raise ValueError(f"execution.mode=mujoco/mjx: actuators {bad} do not drive a joint; only joint motors are "
+                         "supported")
     dof = model.jnt_dofadr[model.actuator_trnid[:, 0]].astype(int)
     gear = model.actuator_gear[:, 0].copy()
     limited = model.actuator_ctrllimited.astype(bool)
@@ -226,6 +231,29 @@ def torque_fn(ch: Character, pconfig: policy_lib.PolicyConfig, batched: bool):
     return jax.jit(fn)
 
 
+def _start_states(ch: Character, q0, n_memory: int) -> execute.ExecState:
+    """At rest at poses q0 [R, nq], no forces, zero memory."""
+    q0 = jnp.asarray(q0)
+    R, dtype = q0.shape[0], q0.dtype
+    return execute.ExecState(q=q0, v_prev=jnp.zeros((R, ch.nv), dtype), f_prev=jnp.zeros((R, ch.n_contacts, 3), dtype),
+                             r=jnp.zeros((R, n_memory), dtype))
+
+
+def timed_rollouts(ch: Character, pconfig, pol, q0, goals, headings, substeps: int, n_memory: int,
+                   ) -> tuple[execute.Rollout, float, float]:
+    """`rollouts` with its one compile (the batched policy and inverse dynamics,
+    `torque_fn`) timed apart: (rollouts, compile_s, run_s)."""
+    import time
+
+    t0 = time.perf_counter()
+    des = torque_fn(ch, pconfig, True)(pol, _start_states(ch, q0, n_memory), jnp.asarray(goals)[:, 0],
+                                       jnp.asarray(headings)[:, 0])
+    jax.block_until_ready(des)
+    t1 = time.perf_counter()
+    ro = rollouts(ch, pconfig, pol, q0, goals, headings, substeps, n_memory)
+    return ro, t1 - t0, time.perf_counter() - t1
+
+
 def rollouts(ch: Character, pconfig, pol, q0, goals, headings, substeps: int, n_memory: int,
              ) -> execute.Rollout:
     """R rollouts of K control steps in hard physics from rest at poses q0 [R, nq], goal
@@ -236,8 +264,7 @@ def rollouts(ch: Character, pconfig, pol, q0, goals, headings, substeps: int, n_
     model = simulation_model(ch, substeps)  # one compiled model, a MjData per rollout
     sims = [Simulator(ch, substeps, model) for _ in range(R)]
     dtype = jnp.asarray(q0).dtype
-    state = execute.ExecState(q=jnp.asarray(q0), v_prev=jnp.zeros((R, ch.nv), dtype),
-                              f_prev=jnp.zeros((R, ch.n_contacts, 3), dtype), r=jnp.zeros((R, n_memory), dtype))
+    state = _start_states(ch, q0, n_memory)
     for sim, q in zip(sims, q0):
         sim.reset(q, np.zeros(ch.nv))
     step = torque_fn(ch, pconfig, True)

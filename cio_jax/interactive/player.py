@@ -8,10 +8,11 @@ move between steps: the step function of cio-play's viewer loop and of its scrip
                                                         # state, the goal marker at the goal
 
 Execution as configured (`execution.mode`): "soft", the paper's T = 1 solve
-(`execute.control_step`), or "mujoco", torques through MuJoCo's `mj_step`
-(`hard_physics.py`). The policy sees the goal at the next step. Walkers' goals lie at the
-standing root height, as in training (the marker is drawn on the ground); the heading a
-walker is asked to face is the direction from its root to the goal when the goal moves.
+(`execute.control_step`), "mujoco", torques through MuJoCo's `mj_step`
+(`hard_physics.py`), or "mjx", the same control law through MJX's step (`mjx_physics.py`).
+The policy sees the goal at the next step. Walkers' goals lie at the standing root height,
+as in training (the marker is drawn on the ground); the heading a walker is asked to face
+is the direction from its root to the goal when the goal moves.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from cio_jax.execution import execute, hard_physics
+from cio_jax.execution import execute, hard_physics, mjx_physics
 from cio_jax.model import render
 
 
@@ -35,7 +36,7 @@ class PlayStep(NamedTuple):
     root_force_ratio: float  # ‖root force‖ / m g: soft: what the step used; mujoco: what it lacked
     root_height: float  # m
     step_ms: float  # wall time of the control step (policy + execution)
-    forces: np.ndarray | None  # [C, 3] the step's contact forces (soft mode; None in mujoco mode)
+    forces: np.ndarray | None  # [C, 3] the step's contact forces (soft mode; None in mujoco and mjx modes)
 
 
 class Player:
@@ -44,10 +45,15 @@ class Player:
         self.horizontal = ch.spec.goal_space == "horizontal"
         self.model = hard_physics.simulation_model(ch, econfig.substeps, goal_marker=True)
         self.goal_mocap = int(self.model.body(hard_physics.GOAL_BODY).mocapid[0])
+        self._mjx = None
         if econfig.mode == "mujoco":
             self.sim = hard_physics.Simulator(ch, econfig.substeps, self.model)
             self.data = self.sim.data
             self._desired = hard_physics.torque_fn(ch, pconfig, False)
+        elif econfig.mode == "mjx":  # MJX's hard physics; MuJoCo's MjData only shows its state
+            self.sim = None
+            self.data = mujoco.MjData(self.model)
+            self._mjx = mjx_physics.step_fn(ch, pconfig, econfig.substeps)
         else:
             self.sim = None
             self.data = mujoco.MjData(self.model)
@@ -70,6 +76,9 @@ class Player:
         self.data.qvel[:] = 0.0
         if self.sim is not None:
             self.sim.reset(q, np.zeros(self.ch.nv))
+        if self._mjx is not None:
+            self._carry = mjx_physics.start(self.ch, mjx_physics.simulation(self.ch, self.econfig.substeps),
+                                            jnp.asarray(q), self.n_memory)
         mujoco.mj_kinematics(self.model, self.data)
 
     def root(self) -> np.ndarray:
@@ -98,7 +107,20 @@ class Player:
         self._update_heading(goal)
         g, h = jnp.asarray(goal), jnp.asarray(self.heading)
         t0 = time.perf_counter()
-        if self.sim is None:
+        if self._mjx is not None:
+            self._carry, info = self._mjx(self.policy, self._carry, g, h)
+            jax.block_until_ready(self._carry)
+            if bool(info.diverged):
+                raise hard_physics.SimulationDiverged(f"MJX's simulation became unstable (a speed above "
+                                                      f"{hard_physics.MAX_SPEED:g} or non-finite) at t = "
+                                                      f"{self.t + self.ch.dt:.3f} s")
+            self.state = self._carry.state
+            rf = float(info.root_force_ratio)
+            forces = None
+            self.data.qpos[:] = np.asarray(self.state.q)
+            self.data.qvel[:] = np.asarray(self.state.v_prev)
+            mujoco.mj_kinematics(self.model, self.data)
+        elif self.sim is None:
             self.state, info = self._control(self.policy, self.state, g, h)
             jax.block_until_ready(self.state)
             rf = float(info.root_force_ratio)

@@ -8,6 +8,7 @@ makes re-runs cheap). The geoms' lowest points are computed here again, from MuJ
 kinematics and the shapes (spheres and capsules), independently of standing._lowest."""
 
 import dataclasses
+import json
 import textwrap
 import warnings
 
@@ -203,3 +204,118 @@ def test_start_pose_is_a_command_line_override(tmp_path):
         bad = character_spec(compose(name, [f"character={path}", "start_pose=sit"]))
         with pytest.raises(SpecError, match=r"start_pose: must be 'reference' or 'stand', got 'sit'"):
             load_character(bad)
+
+
+# In the style of a published humanoid (the gym-era humanoid.xml): RK4 at 3 ms, no keyframe,
+# sphere feet named only as geoms of unnamed bodies, inert fixed hip-knee tendons, knees whose
+# range excludes qpos0 (-160° to -2°), joint springs and damping; at qpos0 the feet's lowest
+# points float 0.107 m above the floor.
+_HUMANOID_LEG = """
+          <body name="{s}_thigh" pos="0 {y} -0.04">
+            <joint name="{s}_hip_x" axis="1 0 0" range="{hx}" damping="5" stiffness="10" armature="0.01"/>
+            <joint name="{s}_hip_z" axis="0 0 1" range="{hz}" damping="5" stiffness="10" armature="0.01"/>
+            <joint name="{s}_hip_y" axis="0 1 0" range="-110 20" damping="5" stiffness="20" armature="0.008"/>
+            <geom name="{s}_thigh1" type="capsule" fromto="0 0 0 0 {t} -0.34" size="0.06"/>
+            <body name="{s}_shin" pos="0 {t} -0.403">
+              <joint name="{s}_knee" pos="0 0 0.02" axis="0 -1 0" range="-160 -2" armature="0.006"/>
+              <geom name="{s}_shin1" type="capsule" fromto="0 0 0 0 0 -0.3" size="0.049"/>
+              <body pos="0 0 -0.45">
+                <geom name="{s}_foot" type="sphere" pos="0 0 0.1" size="0.075"/>
+              </body>
+            </body>
+          </body>"""
+_HUMANOID_ARM = """
+      <body name="{s}_upper_arm" pos="0 {y} 0.06">
+        <joint name="{s}_shoulder1" axis="2 {a} 1" range="-85 60" armature="0.0068"/>
+        <joint name="{s}_shoulder2" axis="0 {b} 1" range="-85 60" armature="0.0051"/>
+        <geom name="{s}_uarm1" type="capsule" fromto="0 0 0 0.16 {c} -0.16" size="0.04"/>
+        <body name="{s}_lower_arm" pos="0.18 {d} -0.18">
+          <joint name="{s}_elbow" axis="0 {b} 1" range="-90 50" armature="0.0028"/>
+          <geom name="{s}_larm" type="capsule" fromto="0.01 {e} 0.01 0.17 {f} 0.17" size="0.031"/>
+        </body>
+      </body>"""
+HUMANOID_XML = f"""
+<mujoco model="humanoid">
+  <compiler angle="degree" inertiafromgeom="true"/>
+  <option timestep="0.003" integrator="RK4"/>
+  <default><geom density="1000"/></default>
+  <worldbody>
+    <geom name="floor" type="plane" size="20 20 0.125"/>
+    <body name="torso" pos="0 0 1.4">
+      <freejoint name="root"/>
+      <geom name="torso1" type="capsule" fromto="0 -0.07 0 0 0.07 0" size="0.07"/>
+      <geom name="head" type="sphere" pos="0 0 0.19" size="0.09"/>
+      <geom name="uwaist" type="capsule" fromto="-0.01 -0.06 -0.12 -0.01 0.06 -0.12" size="0.06"/>
+      <body name="lwaist" pos="-0.01 0 -0.26">
+        <geom name="lwaist" type="capsule" fromto="0 -0.06 0 0 0.06 0" size="0.06"/>
+        <joint name="abdomen_z" pos="0 0 0.065" axis="0 0 1" range="-45 45" damping="5" stiffness="20" armature="0.02"/>
+        <joint name="abdomen_y" pos="0 0 0.065" axis="0 1 0" range="-75 30" damping="5" stiffness="10" armature="0.02"/>
+        <body name="pelvis" pos="0 0 -0.165">
+          <joint name="abdomen_x" pos="0 0 0.1" axis="1 0 0" range="-35 35" damping="5" stiffness="10" armature="0.02"/>
+          <geom name="butt" type="capsule" fromto="-0.02 -0.07 0 -0.02 0.07 0" size="0.09"/>
+          {_HUMANOID_LEG.format(s="right", y=-0.1, t=0.01, hx="-25 5", hz="-60 35")}
+          {_HUMANOID_LEG.format(s="left", y=0.1, t=-0.01, hx="-5 25", hz="-35 60")}
+        </body>
+      </body>
+      {_HUMANOID_ARM.format(s="right", y=-0.17, a=1, b=-1, c=-0.16, d=-0.18, e=0.01, f=0.17)}
+      {_HUMANOID_ARM.format(s="left", y=0.17, a=-1, b=1, c=0.16, d=0.18, e=-0.01, f=-0.17)}
+    </body>
+  </worldbody>
+  <tendon>
+    <fixed name="left_hipknee"><joint joint="left_hip_y" coef="-1"/><joint joint="left_knee" coef="1"/></fixed>
+    <fixed name="right_hipknee"><joint joint="right_hip_y" coef="-1"/><joint joint="right_knee" coef="1"/></fixed>
+  </tendon>
+  <actuator>
+    {"".join(f'<motor joint="{j}" gear="100"/>' for j in ("abdomen_y", "abdomen_z", "abdomen_x"))}
+    {"".join(f'<motor joint="{s}_{j}" gear="100"/>' for s in ("right", "left") for j in ("hip_x", "hip_z", "hip_y", "knee"))}
+    {"".join(f'<motor joint="{s}_{j}" gear="25"/>' for s in ("right", "left") for j in ("shoulder1", "shoulder2", "elbow"))}
+  </actuator>
+</mujoco>
+"""
+HUMANOID_YAML = """
+xml: humanoid.xml
+root_joints: [root]
+kind: walker
+start_pose: stand
+contact_points:
+  - {name: right_foot, geom: right_foot, pos: [0, 0, -0.075]}
+  - {name: left_foot, geom: left_foot, pos: [0, 0, -0.075]}
+"""
+
+
+def test_a_published_style_humanoid_stands_on_its_sphere_feet(tmp_path):
+    ch = _load(tmp_path, "humanoid.xml", HUMANOID_XML, HUMANOID_YAML)
+    np.testing.assert_allclose(_contact_heights(ch, _pose(ch, ch.mj_model.qpos0)), 0.107, atol=1e-9)
+    after = _pose(ch, ch.reference_qpos)
+    assert np.all(np.abs(_contact_heights(ch, after)) <= TOL)
+    assert min(_lowest_points(ch, after).values()) >= -TOL
+    low, high = ch.limited_range.T
+    limited = ch.reference_qpos[ch.limited_qpos]
+    assert np.all(limited >= low) and np.all(limited <= high)  # the knees bent into their range
+    assert any("fixed tendons ['left_hipknee', 'right_hipknee'] have no stiffness" in n for n in ch.notes), ch.notes
+    assert ch.notes[-1].startswith("start pose: root lowered "), ch.notes
+
+
+@pytest.mark.slow  # two cio-optimize runs: ~1 min of compile each on 2 cores
+@pytest.mark.parametrize("name, xml, yaml, moved", [
+    ("humanoid.xml", HUMANOID_XML, HUMANOID_YAML, "lowered"),
+    ("sprawl.xml", QUADRUPED_XML, QUADRUPED_YAML, "lowered"),
+])
+def test_cio_optimize_starts_a_published_style_model_standing(tmp_path, name, xml, yaml, moved):
+    import os
+    import pathlib
+    import subprocess
+    import sys
+
+    (tmp_path / name).write_text(xml)
+    spec = tmp_path / "spec.yaml"
+    spec.write_text(textwrap.dedent(yaml).replace("start_pose: stand\n", ""))  # the override sets it
+    out = tmp_path / "run"
+    cmd = [str(pathlib.Path(sys.executable).parent / "cio-optimize"), f"character={spec}", "start_pose=stand",
+           "n_tasks=2", "iterations=3", "horizon=8", "render.n_tasks=0", "restarts=0",
+           f"hydra.run.dir={out}"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=dict(os.environ))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert f"note: start pose: root {moved} " in proc.stdout, proc.stdout
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert all(np.isfinite(t["cost"]) for t in metrics["tasks"]), metrics["tasks"]

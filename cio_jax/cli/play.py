@@ -11,7 +11,8 @@ follows the file's waypoints or random walk for its `duration`, and the run dir 
                     root_force_ratio, root_height, step_ms
     play.<format>   the video (render.format=mp4 or gif), with the viewer's overlay
 
-`execution.mode=mujoco` runs MuJoCo's hard physics instead of the T = 1 execution.
+`execution.mode=mujoco` runs MuJoCo's hard physics instead of the T = 1 execution,
+`execution.mode=mjx` the same control law in MJX (`execution/mjx_physics.py`).
 """
 
 from __future__ import annotations

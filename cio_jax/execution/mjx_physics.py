@@ -151,7 +151,7 @@ def control_step(ch: Character, pconfig, sim: Simulation, pol, carry: Carry, goa
     act = sim.act
     raw = des.tau[act.dof] / jnp.asarray(act.gear, des.tau.dtype)
     u = jnp.clip(raw, jnp.asarray(act.low, raw.dtype), jnp.asarray(act.high, raw.dtype))
-    clipped = jnp.mean(u != raw) if act.dof.size else jnp.zeros((), raw.dtype)
+    clipped = jnp.mean((u != raw).astype(raw.dtype)) if act.dof.size else jnp.zeros((), raw.dtype)
 
     d1, ok = advance(ch, sim, d0, u)
     dead = dead | ~ok

@@ -121,7 +121,7 @@ def test_mjx_rollouts_are_the_mujoco_rollouts_of_the_swimmer(swimmer, small_poli
     assert np.abs(x.q[:, -1] - x.q[:, 0]).max() > 1e-3  # it moved
 
 
-# ~55 s cold on 2 cores (one rollout's MJX step compiles apart from the batched one), 7 s warm
+# 55–80 s cold on 2 busy cores (one rollout's MJX step compiles apart from the batched one), 7 s warm
 @pytest.mark.slow
 def test_players_mjx_steps_are_its_mujoco_steps(swimmer, small_policy):
     """cio-play's step function in mjx mode against mujoco mode, 3 steps toward a goal."""
@@ -138,7 +138,7 @@ def test_players_mjx_steps_are_its_mujoco_steps(swimmer, small_policy):
     np.testing.assert_allclose(players["mjx"].data.xpos, players["mujoco"].data.xpos, atol=1e-9)
 
 
-# ~40 s with a warm compilation cache, 2.5 min cold on 2 cores: the reverse pass through MJX compiles slowly
+# ~40 s with a warm compilation cache, 2.5–4 min cold on 2 busy cores: the reverse pass through MJX compiles slowly
 @pytest.mark.slow
 def test_gradient_of_a_short_mjx_rollout_matches_finite_differences(swimmer, small_policy):
     """d(final distance to the goal)/d(policy parameters) of a 3-step MJX rollout: reverse

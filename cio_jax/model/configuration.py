@@ -95,3 +95,24 @@ def difference(ch: Character, q1, q2):
         else:
             out.append(quat_log(quaternion.mul(quaternion.conj(q1[qa:qa + 4]), q2[qa:qa + 4])))
     return jnp.concatenate(out)
+
+
+def _tangent_of_quaternion(quat):
+    """[3, 4]: dδ = G dquat, the body-frame rotation vector of a change of the quaternion
+    coordinates, (2/|q|²) Im(q* ⊗ dq) (the kinematics normalises q, so the radial part
+    does nothing)."""
+    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+    rows = jnp.stack([jnp.stack([-x, w, z, -y]), jnp.stack([-y, -z, w, x]), jnp.stack([-z, y, -x, w])])
+    return 2.0 / jnp.sum(quat * quat) * rows
+
+
+def to_coordinates(ch: Character, q, d_tangent):
+    """A derivative in the tangent of q [..., nv] (`integrate`'s δ) as one in q's
+    coordinates [..., nq]: d_tangent @ ∂δ/∂q, by the same pieces (no scatter)."""
+    out = []
+    for kind, qa, da, n in _pieces(ch):
+        if kind == "linear":
+            out.append(d_tangent[..., da:da + n])
+        else:
+            out.append(d_tangent[..., da:da + 3] @ _tangent_of_quaternion(q[qa:qa + 4]))
+    return jnp.concatenate(out, axis=-1)

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 
-from cio_jax.model import fluid, quaternion, rigid_body
+from cio_jax.model import configuration, fluid, quaternion, rigid_body, rnea_derivatives
 from cio_jax.model.character import Character
 from cio_jax.model.rigid_body import Kinematics
 
@@ -90,8 +90,7 @@ def _contact_velocities(ch: Character, kin: Kinematics, pos, qvel):
 
 def contact_jacobians(ch: Character, kin: Kinematics, pos) -> jax.Array:
     """Translational Jacobians [C, nv, 3] of the contact points at `pos` [C, 3]."""
-    jac = jax.vmap(lambda p, b: rigid_body.point_jacobian(ch, kin, p, b))(pos, jnp.asarray(ch.contact_body))
-    return jac.reshape(-1, ch.nv, 3)
+    return rnea_derivatives.point_jacobians(ch, kin, pos, ch.contact_body)
 
 
 def step_physics(ch: Character, q, qvel, qacc, f) -> StepPhysics:
@@ -106,16 +105,49 @@ def _features(ch: Character, q, qvel, qacc, f, v_next):
     return tau, pos, _contact_velocities(ch, kin, pos, v_next)
 
 
+class FeatureDerivatives(NamedTuple):
+    """Derivatives of `_features` in q's coordinates and in q̇ (`feature_derivatives`)."""
+
+    tau_q: jax.Array  # [nv, nq]
+    tau_qvel: jax.Array  # [nv, nv]
+    mass: jax.Array  # [nv, nv] ∂τ/∂q̈ = M(q)
+    pos_q: jax.Array  # [C, 3, nq]
+    vel_q: jax.Array  # [C, 3, nq] of the contact point velocities J_c(q) v_next
+
+
+def feature_derivatives(ch: Character, kin: Kinematics, pos, q, qvel, qacc, f, v_next,
+                        jac=None) -> FeatureDerivatives:
+    """Analytic derivatives of (τ, contact positions, contact velocities) in q, q̇ and q̈ at
+    the pose of `kin` (contact points at `pos`, their Jacobians `jac` [C, nv, 3] when
+    given): `rnea_derivatives` for the inverse dynamics and the contact forces' J_c(q)ᵀ f,
+    `fluid.generalized_force_derivatives` for the plates, taken in the tangent of q and
+    turned into q's coordinates."""
+    rnea = rnea_derivatives.inverse_dynamics_derivatives(ch, kin, qvel, qacc)
+    fluid_t, fluid_qvel = fluid.generalized_force_derivatives(ch, kin, qvel)
+    tau_t, tau_qvel = rnea.tau_q - fluid_t, rnea.tau_qvel - fluid_qvel
+    if ch.n_contacts:
+        if jac is None:
+            jac = contact_jacobians(ch, kin, pos)
+        tau_t = tau_t - rnea_derivatives.point_force_derivative(ch, kin, jac, f)
+        pos_t = jnp.swapaxes(jac, 1, 2)
+        vel_t = rnea_derivatives.point_velocity_derivative(ch, kin, jac, v_next)
+    else:
+        pos_t = vel_t = jnp.zeros((0, 3, ch.nv), q.dtype)
+    coords = functools.partial(configuration.to_coordinates, ch, q)
+    return FeatureDerivatives(tau_q=coords(tau_t), tau_qvel=tau_qvel, pos_q=coords(pos_t), vel_q=coords(vel_t),
+                              mass=rnea.mass)
+
+
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
 def step_features(ch: Character, q, qvel, qacc, f, v_next):
     """(τ [nv], contact positions [C, 3], contact point velocities J_cᵀ v_next [C, 3]).
 
     Same values as `step_physics`, with a custom JVP that exploits the structure: τ is
-    linear in q̈ (∂τ/∂q̈ = M(q), applied by one RNE pass at rest) and in f
-    (∂τ/∂f = −J_cᵀ), the point velocities are linear in v_next. Only q (nq directions)
-    and q̇ (nv directions) are pushed through the recursive Newton–Euler pass, whatever
-    the number of tangents the caller asks for: a window Jacobian of 3 poses + forces
-    costs 2 nv + 1 directions instead of 3 nv + 3 C."""
+    linear in q̈ (∂τ/∂q̈ = M(q), by composite rigid bodies) and in f (∂τ/∂f = −J_cᵀ), the
+    point velocities are linear in v_next, and the derivatives in q and q̇ are analytic
+    (`feature_derivatives`: Carpentier–Mansard's RNEA derivatives, no direction pushed
+    through the pass). All are formed once per call and applied to every tangent by
+    products, whatever the number of tangents the caller asks for."""
     return _features(ch, q, qvel, qacc, f, v_next)
 
 
@@ -132,15 +164,19 @@ def _step_features_jvp(ch, primals, tangents):
     out = (tau, pos, _contact_velocities(ch, kin, pos, v_next))
     dtau, dpos, dvel = (jnp.zeros_like(o) for o in out)
     # The Jacobians below are formed once and applied to every tangent by a product.
-    if active[0]:
-        jac_q = jax.jacfwd(lambda x: _features(ch, x, qvel, qacc, f, v_next))(q)
-        dtau, dpos, dvel = dtau + jac_q[0] @ dq, dpos + jac_q[1] @ dq, dvel + jac_q[2] @ dq
-    if active[1]:
-        dtau = dtau + jax.jacfwd(lambda x: _features(ch, q, x, qacc, f, v_next)[0])(qvel) @ dqvel
+    jac = contact_jacobians(ch, kin, pos) if ch.n_contacts else None
+    mass = None
+    if active[0] or active[1]:
+        der = feature_derivatives(ch, kin, pos, q, qvel, qacc, f, v_next, jac)
+        mass = der.mass
+        if active[0]:
+            dtau, dpos, dvel = dtau + der.tau_q @ dq, dpos + der.pos_q @ dq, dvel + der.vel_q @ dq
+        if active[1]:
+            dtau = dtau + der.tau_qvel @ dqvel
     if active[2]:
-        dtau = dtau + rigid_body.mass_matrix(ch, kin) @ dqacc
+        mass = rnea_derivatives.mass_matrix(ch, kin) if mass is None else mass
+        dtau = dtau + mass @ dqacc
     if ch.n_contacts and (active[3] or active[4]):
-        jac = contact_jacobians(ch, kin, pos)
         if active[3]:
             dtau = dtau - jnp.einsum("cvk,ck->v", jac, df)
         if active[4]:

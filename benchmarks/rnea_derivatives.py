@@ -11,7 +11,9 @@ over the N tasks (`devices.over_tasks`), old rule then new, compile time apart, 
 `--repeats` calls after one warm-up, each ended by `jax.block_until_ready`; then both again
 alternating call by call (`--repeats` pairs: on a shared machine the load then falls on
 both alike), and the largest difference of the two Jacobians relative to their largest
-entry.
+entry. A third rule whose tangents are zeros gives the floor: the cost of the term's
+forward mode through the retraction, the velocity differences and the cost terms, which
+no derivative of the physics can remove; above it is the physics derivatives' own cost.
 
     python benchmarks/rnea_derivatives.py --characters biped swimmer --tasks 32 --horizon 40
 """
@@ -68,13 +70,35 @@ def jacfwd_step_features():
     return step_features
 
 
+def zero_step_features():
+    """`physics.step_features` whose tangents are zeros (kept live by the tangent of q): the
+    floor, what the term's Jacobian costs without any physics derivative."""
+    import functools
+
+    import jax
+    import jax.numpy as jnp
+
+    from cio_jax.model import physics
+
+    @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+    def step_features(ch, q, qvel, qacc, f, v_next):
+        return physics._features(ch, q, qvel, qacc, f, v_next)
+
+    def jvp(ch, primals, tangents):
+        out = physics._features(ch, *primals)
+        return out, tuple(jnp.zeros_like(o) + 0.0 * jnp.sum(tangents[0]) for o in out)
+
+    step_features.defjvp(jvp)
+    return step_features
+
+
 @contextlib.contextmanager
-def old_rule():
-    """`physics.step_features` replaced by the jacfwd rule while tracing inside."""
+def rule(replacement):
+    """`physics.step_features` replaced by `replacement` while tracing inside."""
     from cio_jax.model import physics
 
     new = physics.step_features
-    physics.step_features = jacfwd_step_features()
+    physics.step_features = replacement
     try:
         yield
     finally:
@@ -123,28 +147,36 @@ def main():
 
         print(f"{name}: N={args.tasks}, T={args.horizon}, nq={ch.nq}, nv={ch.nv}, {len(term.starts)} windows "
               f"per task, {len(jax.devices())} device(s)", flush=True)
-        with old_rule():
+        with rule(jacfwd_step_features()):
             old, old_fn = timed("dynamics jacobian, jacfwd", jacobian(), (x, task_data), args.repeats)
         new, new_fn = timed("dynamics jacobian, analytic", jacobian(), (x, task_data), args.repeats)
-        # then both again, alternating call by call, so that a shared machine's load falls on both alike
-        times = {"jacfwd": [], "analytic": []}
+        with rule(zero_step_features()):
+            floor, floor_fn = timed("  floor: no physics derivatives", jacobian(), (x, task_data), args.repeats)
+        # then all again, alternating call by call, so that a shared machine's load falls on each alike
+        times = {"jacfwd": [], "analytic": [], "floor": []}
         for _ in range(args.repeats):
-            for key, compiled in (("jacfwd", old_fn), ("analytic", new_fn)):
+            for key, compiled in (("jacfwd", old_fn), ("analytic", new_fn), ("floor", floor_fn)):
                 t0 = time.perf_counter()
                 jax.block_until_ready(compiled(x, task_data))
                 times[key].append(time.perf_counter() - t0)
-        old["alternating_median_s"] = statistics.median(times["jacfwd"])
-        new["alternating_median_s"] = statistics.median(times["analytic"])
+        for key, row in (("jacfwd", old), ("analytic", new), ("floor", floor)):
+            row["alternating_median_s"] = statistics.median(times[key])
         j_old, j_new = old_fn(x, task_data)[1], new_fn(x, task_data)[1]
         diff = float(jnp.max(jnp.abs(j_old - j_new)) / jnp.max(jnp.abs(j_old)))
-        row = {"nq": ch.nq, "nv": ch.nv, "jacfwd": old, "analytic": new,
+        physics_old = old["alternating_median_s"] - floor["alternating_median_s"]
+        physics_new = new["alternating_median_s"] - floor["alternating_median_s"]
+        row = {"nq": ch.nq, "nv": ch.nv, "jacfwd": old, "analytic": new, "floor": floor,
                "speedup": old["median_s"] / new["median_s"],
                "speedup_alternating": old["alternating_median_s"] / new["alternating_median_s"],
+               "speedup_of_the_physics_part": physics_old / physics_new,
                "max_relative_difference": diff}
         print(f"{name}: alternating medians {old['alternating_median_s'] * 1e3:.1f} ms (jacfwd) against "
               f"{new['alternating_median_s'] * 1e3:.1f} ms (analytic); speed-up {row['speedup']:.2f}x "
               f"(one after the other), {row['speedup_alternating']:.2f}x (alternating); the Jacobians differ "
               f"by {diff:.1e} of their largest entry", flush=True)
+        print(f"{name}: floor {floor['alternating_median_s'] * 1e3:.1f} ms; above it the physics derivatives cost "
+              f"{physics_old * 1e3:.1f} ms (jacfwd) against {physics_new * 1e3:.1f} ms (analytic): "
+              f"{row['speedup_of_the_physics_part']:.2f}x", flush=True)
         results["characters"][name] = row
     path = pathlib.Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -13,12 +13,13 @@ oracles at random states:
 
 Cases: a tiny MJCF written here with every joint kind the pass handles (free root, two
 ball joints, two hinges on one body, a slide and a hinge on one body, springs, dampers,
-armature), a contact point and a fluid plate on the ball-jointed chain; the hopper of the
-solver tests (a third-party-style model, springs and dampers); the biped (contacts) and
-the swimmer (fluid plates) by finite differences (their jacfwd oracle is
-`test_physics.test_step_features_jvp_with_fixed_arguments`, which runs the custom JVP);
-every character of `characters.SPECS` against both oracles in the slow suite (jacfwd
-through a 25-dof character compiles for ~30 s on this CPU).
+armature, gravity off the z axis), a contact point and a fluid plate on the ball-jointed
+chain: both oracles. The hopper of the solver tests (a third-party-style model, springs
+and dampers), the biped (contacts) and the swimmer (fluid plates): finite differences (the
+biped's jacfwd oracle is `test_physics.test_step_features_jvp_with_fixed_arguments`, which
+runs the custom JVP). Every character of `characters.SPECS` and the hopper against jacfwd,
+and the remaining characters by finite differences, in the slow suite (jacfwd through a
+25-dof character compiles for ~30 s on this CPU).
 """
 
 import jax
@@ -136,6 +137,8 @@ def _assert_blocks(ours, oracle, rtol, labels=("dτ/dq", "dp/dq", "dv_c/dq", "d�
 def test_feature_derivatives_match_jacfwd(name, request):
     ch = _character(name, request)
     args = _state(ch)
+    if name == "tiny":  # the root quaternion off the unit sphere: the kinematics normalises it
+        args = (args[0].at[3:7].multiply(1.3), *args[1:])
     _assert_blocks(_analytic(ch, args), _jacfwd(ch, args), 1e-10)
 
 
@@ -146,25 +149,19 @@ def test_feature_derivatives_match_finite_differences(name, request):
     _assert_blocks(_analytic(ch, args), _finite_differences(ch, args), 1e-6)
 
 
-def test_inverse_dynamics_derivatives_in_the_tangent(tiny):
-    """∂τ/∂δ in the tangent of `configuration.integrate` (world translation, body-frame
-    rotation vectors) equals jacfwd of τ(q ⊕ δ) at δ = 0, and `to_coordinates` turns it
-    into the derivative in q's coordinates (unit or not: the kinematics normalises)."""
+def test_to_coordinates_inverts_the_tangent_map(tiny):
+    """The derivatives are taken in the tangent δ of `configuration.integrate` and turned into
+    q's coordinates by `to_coordinates` (G [nv, nq]); with ∂(q ⊕ δ)/∂δ = P [nq, nv] at δ = 0,
+    G P = 1, so the coordinates' derivative (checked against jacfwd above) applied to the
+    JVP's tangent P δ gives back the tangent derivative. Also off the unit sphere (the
+    kinematics normalises). 1e-12: both are exact, O(1) entries."""
     ch = tiny
-    q, v, a, _, _ = _state(ch, seed=2)
-    q = q.at[3:7].multiply(1.3)  # a free-joint quaternion off the unit sphere
-
-    def tau(x):
-        return rigid_body.inverse_dynamics(ch, x, v, a)[0]
-
-    @jax.jit
-    def both(q):
-        d_tangent = rnea_derivatives.inverse_dynamics_derivatives(ch, rigid_body.kinematics(ch, q), v, a).tau_q
-        oracle = jax.jacfwd(lambda d: tau(configuration.integrate(ch, q, d)))(jnp.zeros(ch.nv, q.dtype))
-        return d_tangent, oracle, configuration.to_coordinates(ch, q, d_tangent), jax.jacfwd(tau)(q)
-
-    d_tangent, oracle, d_coords, oracle_coords = (np.asarray(x) for x in both(q))
-    _assert_blocks([d_tangent, d_coords], [oracle, oracle_coords], 1e-10, ("dτ/dδ", "dτ/dq"))
+    q = _state(ch, seed=2)[0]
+    for scale in (1.0, 1.3):
+        x = q.at[3:7].multiply(scale).at[7:11].multiply(1.0 / scale)
+        g = configuration.to_coordinates(ch, x, jnp.eye(ch.nv, dtype=x.dtype))
+        p = jax.jacfwd(lambda d, x=x: configuration.integrate(ch, x, d))(jnp.zeros(ch.nv, x.dtype))
+        np.testing.assert_allclose(np.asarray(g @ p), np.eye(ch.nv), rtol=0, atol=1e-12)
 
 
 def test_mass_matrix_from_subtree_inertias(tiny):

@@ -147,7 +147,8 @@ def test_fixed_tendons_that_act_are_refused_by_name(tmp_path, tendons, actuators
 
 
 def test_mass_matrix_matches_mj_fullm(states):
-    # The composite-rigid-body M(q) (used by the custom JVP of physics.step_features).
+    # The composite-rigid-body M(q) (`rnea_derivatives.mass_matrix`, which the custom JVP of
+    # physics.step_features uses, is checked against this one in test_rnea_derivatives.py).
     m, q, v, a, _ = states
     ch = types.SimpleNamespace(mj_model=m)
     full_of = jax.jit(lambda q: rigid_body.mass_matrix(ch, rigid_body.kinematics(ch, q)))

@@ -22,6 +22,8 @@ checkpoint's own policy and re-planning itself (MPC) are the rows before and aft
 
 from __future__ import annotations
 
+import functools
+import pathlib
 import time
 
 import run_analysis  # benchmarks/: shared checkpoint loading and JSON output
@@ -43,10 +45,16 @@ def main():
     ap.add_argument("--checkpoint-row", action="store_true", help="also score the checkpoint's own policy")
     ap.add_argument("--fresh", type=int, nargs=2, default=None, metavar=("HIDDEN", "LAYERS"),
                     help="a new network of this size, its normaliser from round 0's data (default: the checkpoint's)")
+    ap.add_argument("--expert-cache", default=None,
+                    help="an .npz of re-planning's executions: written on the first run, read on the next")
+    ap.add_argument("--save-checkpoint", default=None,
+                    help="write the last round's policy into a copy of the run's checkpoint (for cio-eval)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    if args.save_checkpoint and args.segments:
+        ap.error("--save-checkpoint keeps every training segment: leave out --segments")
 
-    _, setup, ecfg, state, _ = run_analysis.load(args)  # JAX configured before it is imported
+    run_cfg, setup, ecfg, state, meta = run_analysis.load(args)  # JAX configured before it is imported
     import dataclasses
 
     import jax
@@ -87,8 +95,6 @@ def main():
     result = {"checkpoint": args.checkpoint, "n_segments": N, "horizon": T, "iterations": args.iterations,
               "epochs": args.epochs, "learning_rate": rconfig.learning_rate, "noise": noise, "rows": []}
 
-    pconfig = cfg.policy
-
     def summarise(q):
         roots = evaluate.root_positions(ch, np.asarray(q))
         ref = evaluate.root_positions(ch, np.asarray(x.q))
@@ -108,14 +114,13 @@ def main():
               f"within {row['within_0.2m']:.2f}{extra}", flush=True)
         result["rows"].append({"name": name, **row})
 
-    @jax.jit
-    def policy_rollouts(pol):
+    @functools.partial(jax.jit, static_argnums=0)
+    def policy_rollouts(pconfig, pol):
         def one(xi, p):
-            return mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, args.iterations,
-                                          policy=(pconfig, pol))
+            return mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, args.iterations, policy=(pconfig, pol))
         return jax.vmap(one, in_axes=(0, axes_p))(x, params)
 
-    def fit(pol, inputs, targets, key):
+    def fit(pconfig, pol, inputs, targets, key):
         opt_state = regression.optimizer(rconfig).init(pol.net)
         k_noise, k_pass = jax.random.split(key)
         eps = noise * jax.random.normal(k_noise, inputs.shape, inputs.dtype)
@@ -141,8 +146,15 @@ def main():
           f"{args.epochs} epochs per fit; round 0's data: "
           + ("X̄'s samples" if args.source == "trajectories" else "re-planning's own executions (MPC)"), flush=True)
     t0 = time.perf_counter()
-    expert = jax.jit(jax.vmap(lambda xi, p: mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p,
+    cache = pathlib.Path(args.expert_cache) if args.expert_cache else None
+    if cache and cache.is_file():  # the same checkpoint, segments and iterations: the caller's promise
+        expert = mpc.MPCRollout(**{k: jnp.asarray(v) for k, v in np.load(cache).items()})
+        print(f"  re-planning's executions from {cache}", flush=True)
+    else:
+        expert = jax.jit(jax.vmap(lambda xi, p: mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p,
                                                                 args.iterations), in_axes=(0, axes_p)))(x, params)
+        if cache:
+            np.savez(cache, **{k: np.asarray(v) for k, v in expert._asdict().items()})
     report("re-planning acts (MPC)", {**summarise(expert.q), "seconds": time.perf_counter() - t0})
     if args.source == "trajectories":
         inputs = np.asarray(s_bar.reshape(-1, s_bar.shape[-1]))
@@ -151,21 +163,22 @@ def main():
         inputs, targets = labelled(expert)
 
     key = jax.random.PRNGKey(args.seed)
-    pol = state.policy
+    pconfig, pol = cfg.policy, state.policy
+    if args.checkpoint_row:
+        t0 = time.perf_counter()
+        report("checkpoint's policy", {**summarise(policy_rollouts(pconfig, pol).q),
+                                       "seconds": time.perf_counter() - t0})
     if args.fresh:
         pconfig = dataclasses.replace(cfg.policy, hidden=args.fresh[0], layers=args.fresh[1])
         norm = policy_lib.normalizer(jnp.asarray(inputs), jnp.asarray(targets), pconfig.std_floor)
         key, sub = jax.random.split(key)
         pol = policy_lib.init(pconfig, sub, inputs.shape[1], targets.shape[1], norm=norm)
-    if args.checkpoint_row:
-        t0 = time.perf_counter()
-        report("checkpoint's policy", {**summarise(policy_rollouts(pol).q), "seconds": time.perf_counter() - t0})
     for k in range(args.rounds + 1):
         key, sub = jax.random.split(key)
         t0 = time.perf_counter()
-        pol, err = fit(pol, jnp.asarray(inputs), jnp.asarray(targets), sub)
+        pol, err = fit(pconfig, pol, jnp.asarray(inputs), jnp.asarray(targets), sub)
         t_fit = time.perf_counter() - t0
-        roll = policy_rollouts(pol)
+        roll = policy_rollouts(pconfig, pol)
         name = "behaviour cloning" if k == 0 else f"DAgger round {k}"
         new_inputs, new_targets = labelled(roll)
         report(name, {**summarise(roll.q), "train_error": err, "samples": int(inputs.shape[0]),
@@ -173,6 +186,18 @@ def main():
         inputs = np.concatenate([inputs, new_inputs])
         targets = np.concatenate([targets, new_targets])
     run_analysis.write(args, "dagger.json", result)
+    if args.save_checkpoint:  # the run's state and config with this policy: cio-eval scores it on new goals
+        from omegaconf import OmegaConf
+
+        from cio_jax.joint import checkpoint
+
+        config = OmegaConf.to_container(run_cfg, resolve=True)
+        config["policy"].update(hidden=pconfig.hidden, layers=pconfig.layers)
+        config["regression"]["learning_rate"] = rconfig.learning_rate
+        opt_state = regression.optimizer(rconfig).init(pol.net)
+        checkpoint.save(args.save_checkpoint, state._replace(policy=pol, opt_state=opt_state),
+                        {**meta, "config": config, "dagger": {k: v for k, v in result.items() if k != "rows"}})
+        print(f"wrote {args.save_checkpoint}")
 
 
 if __name__ == "__main__":

@@ -30,3 +30,19 @@ def write(args, name: str, result: dict) -> None:
     out = pathlib.Path(args.out) if args.out else pathlib.Path(args.checkpoint).parent / name
     out.write_text(json.dumps(result, indent=1))
     print(f"wrote {out}")
+
+
+def first_segments(state, params, k: int | None):
+    """The run's state and task parameters restricted to its first k segments (all: None)."""
+    import jax
+    import jax.numpy as jnp
+
+    from cio_jax.joint import outer
+
+    if not k:
+        return state, params
+    keep = jnp.arange(min(k, state.x.q.shape[0]))
+    state = state._replace(x=jax.tree.map(lambda a: a[keep], state.x), gains=state.gains[keep])
+    params = jax.tree.map(lambda ax, sub: sub if ax is None else jax.tree.map(lambda a: a[keep], sub),
+                          outer.PARAM_AXES, params, is_leaf=lambda v: v is None)
+    return state, params

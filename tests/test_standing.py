@@ -15,6 +15,7 @@ import warnings
 import mujoco
 import numpy as np
 import pytest
+from test_third_party import WALKER_XML
 
 from cio_jax.config.build import character_spec, compose
 from cio_jax.model.character import ModelOptionWarning, SpecError, load_character
@@ -55,34 +56,8 @@ QUADRUPED_YAML = "xml: sprawl.xml\nroot_joints: [root]\nkind: walker\nstart_pose
 
 # test_third_party's walker with its torso 0.1 m higher and away from the origin: straight
 # legs, the tips of the shins' caps 0.1 m above the floor
-BIPED_XML = """
-<mujoco model="floating_walker">
-  <option timestep="0.05"/>
-  <worldbody>
-    <geom name="floor" type="plane" size="5 5 0.1"/>
-    <body name="torso" pos="0.3 -0.2 0.885">
-      <freejoint name="root"/>
-      <geom name="torso_geom" type="capsule" fromto="0 -0.08 0 0 0.08 0" size="0.07"/>
-      <body pos="0 0.1 0">
-        <joint name="hip_l" type="hinge" axis="0 1 0" range="-60 60"/>
-        <geom name="thigh_l" type="capsule" fromto="0 0 0 0 0 -0.35" size="0.04"/>
-        <body pos="0 0 -0.35">
-          <joint name="knee_l" type="hinge" axis="0 1 0" range="0 120"/>
-          <geom name="shin_l" type="capsule" fromto="0 0 0 0 0 -0.4" size="0.035"/>
-        </body>
-      </body>
-      <body pos="0 -0.1 0">
-        <joint name="hip_r" type="hinge" axis="0 1 0" range="-60 60"/>
-        <geom name="thigh_r" type="capsule" fromto="0 0 0 0 0 -0.35" size="0.04"/>
-        <body pos="0 0 -0.35">
-          <joint name="knee_r" type="hinge" axis="0 1 0" range="0 120"/>
-          <geom name="shin_r" type="capsule" fromto="0 0 0 0 0 -0.4" size="0.035"/>
-        </body>
-      </body>
-    </body>
-  </worldbody>
-</mujoco>
-"""
+BIPED_XML = WALKER_XML.replace('<body name="torso" pos="0 0 0.785">', '<body name="torso" pos="0.3 -0.2 0.885">')
+assert BIPED_XML != WALKER_XML
 BIPED_YAML = """
 xml: walker.xml
 root_joints: [root]

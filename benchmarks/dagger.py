@@ -74,11 +74,7 @@ def main():
     pinned, _ = replanning.make_problem(ch, T, n_mem)
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), cfg.alpha)
     axes_p = outer.PARAM_AXES
-    if args.segments:
-        keep = jnp.arange(min(args.segments, state.x.q.shape[0]))
-        state = state._replace(x=jax.tree.map(lambda a: a[keep], state.x), gains=state.gains[keep])
-        params = jax.tree.map(lambda ax, sub: sub if ax is None else jax.tree.map(lambda a: a[keep], sub), axes_p,
-                              params, is_leaf=lambda v: v is None)
+    state, params = run_analysis.first_segments(state, params, args.segments)
     x = state.x
     N = x.q.shape[0]
     tasks = params.cost.task

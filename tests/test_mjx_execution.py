@@ -64,6 +64,7 @@ def _open_loop(ch, substeps, q0, U):
     return out_c, out_x, per_step
 
 
+@pytest.mark.slow  # 35 s cold; the closed-loop rollouts test below keeps MJX against C in make test
 def test_swimmer_matches_mujoco_c_over_20_control_steps(swimmer):
     sim = mjx_physics.simulation(swimmer, 4)
     out_c, out_x, _ = _open_loop(swimmer, 4, np.array(swimmer.reference_qpos), _controls(sim, 0.3))

@@ -142,7 +142,8 @@ def test_feature_derivatives_match_jacfwd(name, request):
     _assert_blocks(_analytic(ch, args), _jacfwd(ch, args), 1e-10)
 
 
-@pytest.mark.parametrize("name", ["tiny", "hopper", "biped", "swimmer", *SLOW])
+@pytest.mark.parametrize("name", ["tiny", "hopper", pytest.param("biped", marks=pytest.mark.slow),
+                                  pytest.param("swimmer", marks=pytest.mark.slow), *SLOW])  # make test ≤ ~8 min
 def test_feature_derivatives_match_finite_differences(name, request):
     ch = _character(name, request)
     args = _state(ch, seed=11)

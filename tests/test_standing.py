@@ -258,6 +258,7 @@ contact_points:
 """
 
 
+@pytest.mark.slow  # 33 s cold; the quadruped and the biped keep the stand in make test
 def test_a_published_style_humanoid_stands_on_its_sphere_feet(tmp_path):
     ch = _load(tmp_path, "humanoid.xml", HUMANOID_XML, HUMANOID_YAML)
     np.testing.assert_allclose(_contact_heights(ch, _pose(ch, ch.mj_model.qpos0)), 0.107, atol=1e-9)

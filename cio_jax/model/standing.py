@@ -69,7 +69,6 @@ W_LEGS = 1.0  # hips above the feet
 W_REF = 0.01  # near the reference pose
 LEG_FRACTION = 0.25  # β
 ON_GROUND_M = 1e-3  # a contact point within this of the ground counts as on it (the note)
-START_POSES = ("reference", "stand")
 
 _G = mujoco.mjtGeom
 _SPHERE, _CAPSULE, _ELLIPSOID, _CYLINDER, _BOX = (int(_G.mjGEOM_SPHERE), int(_G.mjGEOM_CAPSULE),

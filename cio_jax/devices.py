@@ -8,8 +8,12 @@ tasks, and nothing is communicated inside the stage. Arguments with axis `None` 
 shared policy, weights, scalars) are replicated. When D does not divide N the batch is
 padded with copies of task 0 and the padding dropped from the result.
 
-The same code path splits the batch over several GPUs, and over hosts once
-`jax.distributed.initialize()` has made their devices one list.
+The same code path splits the batch over several GPUs, and over processes (hosts, or
+one process per GPU) once `jax.distributed.initialize()` has made their devices one list
+(`initialize_distributed`: from $CIO_JAX_DISTRIBUTED). Every process runs the same
+program on the same inputs; across processes `on_mesh` hands each process the whole
+batch of every output (an all-gather), so the host code (convergence checks, logging,
+checkpoints) reads results as on one machine.
 
 CPU cores as devices: XLA's CPU backend is one device by default, and with its Eigen pool
 off (`cio_jax/__init__.py`) a program runs on one core. With CIO_JAX_HOST_DEVICES=<k> (or
@@ -29,7 +33,8 @@ saved (the demo's 8 swimmer tasks: 142 s against 111 s, for 3 s less training).
 
 A jitted function whose body uses `over_tasks` runs on all devices, so its array
 arguments must be on all of them; `on_mesh(jitted)` moves arguments that live on one
-device (outputs of other computations, loaded checkpoints) onto the mesh before each call.
+device (outputs of other computations, loaded checkpoints) onto the mesh before each call,
+and across processes replicates its split outputs (`whole`).
 
 Shapes: leading axis N (tasks) on every argument with in_axis 0 and on every output.
 """
@@ -48,6 +53,7 @@ from jax.sharding import PartitionSpec as P
 AXIS = "tasks"
 ENV_HOST_DEVICES = "CIO_JAX_HOST_DEVICES"
 ENV_TASK_CHUNK = "CIO_JAX_TASK_CHUNK"
+ENV_DISTRIBUTED = "CIO_JAX_DISTRIBUTED"
 DEFAULT_TASK_CHUNK = 4  # measured: swimmer outer step 1.35 → 1.25 s at N = 32, 8.1 → 6.3 s at N = 128
 MIN_CHUNKS = 4  # smaller batches stay one vmap: the demo's 8 tasks compiled in 142 s in chunks, 111 s without
 
@@ -75,6 +81,37 @@ def xla_flags_with_host_devices(flags: str) -> str:
     if "xla_force_host_platform_device_count" in flags:
         return flags
     return f"{flags} --xla_force_host_platform_device_count={host_device_count()}".strip()
+
+
+def distributed_arguments(chosen: str) -> dict | None:
+    """The `jax.distributed.initialize` arguments of a $CIO_JAX_DISTRIBUTED value: `auto`
+    (none: JAX detects Slurm, Open MPI, Kubernetes and TPU pods, or reads
+    JAX_COORDINATOR_ADDRESS), or `<host>:<port>,<num_processes>,<process_id>`; None when
+    empty (one process)."""
+    chosen = chosen.strip()
+    if not chosen:
+        return None
+    if chosen.lower() == "auto":
+        return {}
+    parts = [p.strip() for p in chosen.split(",")]
+    if len(parts) != 3 or ":" not in parts[0] or not (parts[1].isdigit() and parts[2].isdigit()) \
+            or not int(parts[2]) < int(parts[1]):
+        raise ValueError(f"{ENV_DISTRIBUTED}: must be 'auto' or '<host>:<port>,<num_processes>,<process_id>' "
+                         f"(0 <= process_id < num_processes), got {chosen!r}")
+    return {"coordinator_address": parts[0], "num_processes": int(parts[1]), "process_id": int(parts[2])}
+
+
+def initialize_distributed() -> bool:
+    """`jax.distributed.initialize(...)` from $CIO_JAX_DISTRIBUTED (`distributed_arguments`),
+    once: every process of the run then sees all processes' devices in `jax.devices()`, and
+    `task_mesh` spans them. Must run before JAX computes anything (the CLIs call it from
+    `configure_jax`). Returns whether this process is part of a multi-process run."""
+    arguments = distributed_arguments(os.environ.get(ENV_DISTRIBUTED, ""))
+    if arguments is None:
+        return False
+    if not jax.distributed.is_initialized():
+        jax.distributed.initialize(**arguments)
+    return True
 
 
 @functools.cache
@@ -211,15 +248,32 @@ def place(tree):
     return jax.tree.map(one, tree)
 
 
+@functools.cache
+def _replicated_copy(mesh: Mesh):
+    return jax.jit(lambda tree: tree, out_shardings=NamedSharding(mesh, P()))
+
+
+def whole(tree):
+    """`tree` with every array that is split over several processes' devices replicated
+    onto all devices (an all-gather), so that each process can read it whole (`np.asarray`);
+    unchanged within one process, where a split array is readable as it is."""
+    if jax.process_count() == 1:
+        return tree
+    if not any(isinstance(a, jax.Array) and not a.is_fully_replicated for a in jax.tree.leaves(tree)):
+        return tree
+    return _replicated_copy(task_mesh())(tree)
+
+
 class on_mesh:  # noqa: N801  (used like a function: on_mesh(jax.jit(f)))
     """A jitted function (or its `.lower(...)`, `.compile()` forms) that `place`s its
-    arguments first; other attributes are the wrapped function's."""
+    arguments first and, across processes, hands back its outputs `whole`; other
+    attributes are the wrapped function's."""
 
     def __init__(self, inner):
         self._inner = inner
 
     def __call__(self, *args):
-        return self._inner(*place(args))
+        return whole(self._inner(*place(args)))
 
     def lower(self, *args):
         return on_mesh(self._inner.lower(*place(args)))

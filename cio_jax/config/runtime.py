@@ -47,9 +47,13 @@ def enable_compilation_cache(path: str | None = None, min_compile_time_s: float 
 
 
 def configure_jax(x64: bool, cache_dir: str | None) -> None:
-    """Precision (float64 when `x64`) and the persistent cache (`cache_dir`; None: off)."""
+    """A multi-process run joined when $CIO_JAX_DISTRIBUTED is set (`devices.initialize_distributed`),
+    precision (float64 when `x64`) and the persistent cache (`cache_dir`; None: off)."""
     import jax
 
+    from cio_jax import devices
+
+    devices.initialize_distributed()
     jax.config.update("jax_enable_x64", bool(x64))
     if cache_dir:
         enable_compilation_cache(str(cache_dir))

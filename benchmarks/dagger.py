@@ -16,8 +16,15 @@ Each round's policy is scored on the rollouts that label its data (they are the 
 own closed-loop executions): median drift from X̄ after 5 / 10 / 20 / 40 steps, median
 final distance to the goal, the share ending within 0.2 m, falls (walkers). The
 checkpoint's own policy and re-planning itself (MPC) are the rows before and after.
+The last round's rollouts label nothing (no re-plans: they only score its policy).
+
+`--iterations K1 K2 …` sweeps the labels' LM iterations (how far each re-plan from a
+state off the trajectory converges): the rounds are run once per K from the same
+behaviour-cloned policy, with one compiled rollout (the iteration count is traced).
 
     python benchmarks/dagger.py runs/lad_swimmer/checkpoint.msgpack --rounds 4
+    python benchmarks/dagger.py runs/lad_swimmer/checkpoint.msgpack --rounds 1 --iterations 20 60 150 \
+           --expert-iterations 20 --expert-cache runs/lad_swimmer/mpc20_expert.npz
 """
 
 from __future__ import annotations
@@ -32,7 +39,10 @@ import run_analysis  # benchmarks/: shared checkpoint loading and JSON output
 def main():
     ap = run_analysis.parser(__doc__)
     ap.add_argument("--rounds", type=int, default=4, help="DAgger rounds after behaviour cloning")
-    ap.add_argument("--iterations", type=int, default=3, help="LM iterations of each re-plan (label)")
+    ap.add_argument("--iterations", type=int, nargs="+", default=[3],
+                    help="LM iterations of each re-plan that labels a policy's state (several: a sweep)")
+    ap.add_argument("--expert-iterations", type=int, default=None,
+                    help="LM iterations of each re-plan when re-planning acts (default: the first of --iterations)")
     ap.add_argument("--epochs", type=int, default=200, help="regression sweeps over the data per round")
     ap.add_argument("--learning-rate", type=float, default=None, help="(default: the run's)")
     ap.add_argument("--segments", type=int, default=None, help="only the first K training segments")
@@ -51,6 +61,7 @@ def main():
                     help="write the last round's policy into a copy of the run's checkpoint (for cio-eval)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    expert_iterations = args.expert_iterations or args.iterations[0]
     if args.save_checkpoint and args.segments:
         ap.error("--save-checkpoint keeps every training segment: leave out --segments")
 
@@ -89,6 +100,7 @@ def main():
     own_cost = jax.jit(jax.vmap(lambda xi, p: solver.cost(pinned, xi, replanning.pin_params(p, xi, 0)),
                                 in_axes=(0, axes_p)))(x, params)
     result = {"checkpoint": args.checkpoint, "n_segments": N, "horizon": T, "iterations": args.iterations,
+              "expert_iterations": expert_iterations,
               "epochs": args.epochs, "learning_rate": rconfig.learning_rate, "noise": noise, "rows": []}
 
     def summarise(q):
@@ -111,10 +123,13 @@ def main():
         result["rows"].append({"name": name, **row})
 
     @functools.partial(jax.jit, static_argnums=0)
-    def policy_rollouts(pconfig, pol):
+    def _policy_rollouts(pconfig, pol, iterations):
         def one(xi, p):
-            return mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, args.iterations, policy=(pconfig, pol))
+            return mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, iterations, policy=(pconfig, pol))
         return jax.vmap(one, in_axes=(0, axes_p))(x, params)
+
+    def policy_rollouts(pconfig, pol, iterations=0):  # 0: the policy scored, its states not labelled
+        return _policy_rollouts(pconfig, pol, jnp.asarray(iterations, jnp.int32))
 
     def fit(pconfig, pol, inputs, targets, key):
         opt_state = regression.optimizer(rconfig).init(pol.net)
@@ -127,18 +142,21 @@ def main():
         return out.policy, err
 
     def labelled(roll):
+        ratio = np.asarray(roll.cost) / np.asarray(own_cost)[:, None]
         ok = np.array(jnp.isfinite(roll.cost) & (roll.cost <= args.max_cost_ratio * own_cost[:, None] + 1.0))
         ok &= np.all(np.isfinite(np.asarray(roll.labels)), axis=-1)
-        ratio = np.asarray(roll.cost) / np.asarray(own_cost)[:, None]
         off = np.asarray(roll.labels) - np.asarray(a_bar)  # label − ā at the same (segment, t)
         print(f"    re-plan cost / X̄'s: median {np.nanmedian(ratio):.3g}, 90 % {np.nanpercentile(ratio, 90):.3g}; "
               f"kept {int(ok.sum())} of {ok.size}; ‖a* − ā‖ median: " + ", ".join(
                   f"{g} {np.median(np.linalg.norm(off[..., idx], axis=-1)[ok]) if ok.any() else np.nan:.3g}"
                   f" (‖ā‖ {np.median(np.linalg.norm(np.asarray(a_bar)[..., idx], axis=-1)):.3g})"
                   for g, idx in a_groups.items()))
-        return np.asarray(roll.states)[ok], np.asarray(roll.labels)[ok]
+        stats = {"replan_cost_ratio_median": float(np.nanmedian(ratio)),
+                 "replan_cost_ratio_p90": float(np.nanpercentile(ratio, 90)), "labels_kept": int(ok.sum())}
+        return np.asarray(roll.states)[ok], np.asarray(roll.labels)[ok], stats
 
-    print(f"{N} training segments of {T} steps; labels from {args.iterations} LM iterations per re-plan; "
+    print(f"{N} training segments of {T} steps; re-planning acts with {expert_iterations} LM iterations a step, "
+          f"labels from {args.iterations} per re-plan; "
           f"{args.epochs} epochs per fit; round 0's data: "
           + ("X̄'s samples" if args.source == "trajectories" else "re-planning's own executions (MPC)"), flush=True)
     t0 = time.perf_counter()
@@ -148,7 +166,7 @@ def main():
         print(f"  re-planning's executions from {cache}", flush=True)
     else:
         expert = jax.jit(jax.vmap(lambda xi, p: mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p,
-                                                                args.iterations), in_axes=(0, axes_p)))(x, params)
+                                                                expert_iterations), in_axes=(0, axes_p)))(x, params)
         if cache:
             np.savez(cache, **{k: np.asarray(v) for k, v in expert._asdict().items()})
     report("re-planning acts (MPC)", {**summarise(expert.q), "seconds": time.perf_counter() - t0})
@@ -156,7 +174,7 @@ def main():
         inputs = np.asarray(s_bar.reshape(-1, s_bar.shape[-1]))
         targets = np.asarray(a_bar.reshape(-1, a_bar.shape[-1]))
     else:
-        inputs, targets = labelled(expert)
+        inputs, targets, _ = labelled(expert)
 
     key = jax.random.PRNGKey(args.seed)
     pconfig, pol = cfg.policy, state.policy
@@ -169,18 +187,30 @@ def main():
         norm = policy_lib.normalizer(jnp.asarray(inputs), jnp.asarray(targets), pconfig.std_floor)
         key, sub = jax.random.split(key)
         pol = policy_lib.init(pconfig, sub, inputs.shape[1], targets.shape[1], norm=norm)
-    for k in range(args.rounds + 1):
-        key, sub = jax.random.split(key)
-        t0 = time.perf_counter()
-        pol, err = fit(pconfig, pol, jnp.asarray(inputs), jnp.asarray(targets), sub)
-        t_fit = time.perf_counter() - t0
-        roll = policy_rollouts(pconfig, pol)
-        name = "behaviour cloning" if k == 0 else f"DAgger round {k}"
-        new_inputs, new_targets = labelled(roll)
-        report(name, {**summarise(roll.q), "train_error": err, "samples": int(inputs.shape[0]),
-                      "fit_seconds": t_fit, "seconds": time.perf_counter() - t0})
-        inputs = np.concatenate([inputs, new_inputs])
-        targets = np.concatenate([targets, new_targets])
+    key, sub = jax.random.split(key)
+    t0 = time.perf_counter()
+    bc_pol, bc_err = fit(pconfig, pol, jnp.asarray(inputs), jnp.asarray(targets), sub)
+    t_fit = time.perf_counter() - t0
+    bc_data = (inputs, targets)
+    for iterations in args.iterations if args.rounds else [0]:
+        pol, (inputs, targets) = bc_pol, bc_data
+        for k in range(args.rounds + 1):
+            t0 = time.perf_counter()
+            if k:
+                key, sub = jax.random.split(key)
+                pol, err = fit(pconfig, pol, jnp.asarray(inputs), jnp.asarray(targets), sub)
+                t_fit = time.perf_counter() - t0
+            labels = iterations if k < args.rounds else 0
+            roll = policy_rollouts(pconfig, pol, labels)
+            name = "behaviour cloning" if k == 0 else f"DAgger round {k}, labels {iterations} it"
+            row = {**summarise(roll.q), "train_error": bc_err if k == 0 else err, "samples": int(inputs.shape[0]),
+                   "fit_seconds": t_fit, "label_iterations": labels}
+            if labels:
+                new_inputs, new_targets, stats = labelled(roll)
+                inputs = np.concatenate([inputs, new_inputs])
+                targets = np.concatenate([targets, new_targets])
+                row.update(stats)
+            report(name, {**row, "seconds": time.perf_counter() - t0})
     run_analysis.write(args, "dagger.json", result)
     if args.save_checkpoint:  # the run's state and config with this policy: cio-eval scores it on new goals
         from omegaconf import OmegaConf

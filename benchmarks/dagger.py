@@ -59,14 +59,18 @@ def main():
                     help="an .npz of re-planning's executions: written on the first run, read on the next")
     ap.add_argument("--save-checkpoint", default=None,
                     help="write the last round's policy into a copy of the run's checkpoint (for cio-eval)")
+    ap.add_argument("--progress", type=float, default=None,
+                    help="weight of the progress term (the root near its schedule at t/T) in every re-plan "
+                         "(default: the run's); 0 makes the expert's action depend less on the time left")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     expert_iterations = args.expert_iterations or args.iterations[0]
     if args.save_checkpoint and args.segments:
         ap.error("--save-checkpoint keeps every training segment: leave out --segments")
 
-    run_cfg, setup, ecfg, state, meta = run_analysis.load(args)  # JAX configured before it is imported
     import dataclasses
+
+    run_cfg, setup, ecfg, state, meta = run_analysis.load(args)  # JAX configured before it is imported
 
     import jax
     import jax.numpy as jnp
@@ -84,6 +88,9 @@ def main():
     axes = 2 if walker else 3
     pinned, _ = replanning.make_problem(ch, T, n_mem)
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), cfg.alpha)
+    if args.progress is not None:  # weights are pytree leaves: no recompile
+        params = params._replace(cost=params.cost._replace(
+            weights=dataclasses.replace(params.cost.weights, progress=args.progress)))
     axes_p = outer.PARAM_AXES
     state, params = run_analysis.first_segments(state, params, args.segments)
     x = state.x
@@ -101,6 +108,7 @@ def main():
                                 in_axes=(0, axes_p)))(x, params)
     result = {"checkpoint": args.checkpoint, "n_segments": N, "horizon": T, "iterations": args.iterations,
               "expert_iterations": expert_iterations,
+              "progress": float(params.cost.weights.progress),
               "epochs": args.epochs, "learning_rate": rconfig.learning_rate, "noise": noise, "rows": []}
 
     def summarise(q):

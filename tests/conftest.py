@@ -4,12 +4,21 @@ JAX compile time dominates this suite (jacfwd through the physics costs seconds 
 minute per function on a small CPU), so characters are loaded once per session and compiled functions are
 shared through module-scoped fixtures; the persistent cache makes re-runs cheap. Set
 CIO_JAX_JIT_CACHE to point the cache elsewhere (e.g. an empty folder, to time a cold run).
+
+The suite compiles with LLVM's optimisation level 0 (`--xla_backend_optimization_level=0`):
+its programs run a few iterations each, so compiling is most of their time, and level 0
+compiles about 1.5x faster (test_outer + test_gains, cold: 449 s -> 297 s; docs/experiments.md
+§13). It changes the code generated, not the HLO: results differ by rounding at most; XLA_FLAGS naming
+a level already wins.
 """
 
 import os
 import pathlib
 
-import jax
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update(

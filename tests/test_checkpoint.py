@@ -87,8 +87,9 @@ def test_pickles_are_refused_with_the_conversion_command(tmp_path):
 
 
 def test_another_configuration_is_refused_naming_the_leaf(tmp_path):
-    _, state = _build(hidden=8)
-    _, other = _build(hidden=9)
+    setup, state = _build(hidden=8)
+    ds, da = setup.sizes  # the template of a 9-wide policy: only the network differs (no second setup to build)
+    other = state._replace(policy=policy.init(policy.PolicyConfig(hidden=9, layers=2), jax.random.PRNGKey(5), ds, da))
     path = checkpoint.save(tmp_path / "c.msgpack", state, {})
     with pytest.raises(checkpoint.CheckpointError, match="leaf .*policy"):
         checkpoint.load(path, other)

@@ -41,8 +41,9 @@ def _free_fall_step(ch, seed=0):
     return q0, v0, start, nxt
 
 
-# the swimmer (fluid forces through mj_step) in make test-slow: ~25 s cold on top of the biped
-@pytest.mark.parametrize("name", ["biped", pytest.param("swimmer", marks=pytest.mark.slow)])
+# the biped in make test-slow (62 s cold, the longest default test of the file); the swimmer
+# (fluid forces and actuators through mj_step) keeps the oracle in make test
+@pytest.mark.parametrize("name", [pytest.param("biped", marks=pytest.mark.slow), "swimmer"])
 def test_torques_through_mj_step_reproduce_the_t1_step_in_the_air(name, request):
     ch = request.getfixturevalue(name)
     q0, v0, start, nxt = _free_fall_step(ch)

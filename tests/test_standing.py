@@ -139,6 +139,7 @@ def test_a_quadruped_with_its_legs_flat_in_the_air_stands_on_four_feet(tmp_path)
     assert "nothing else below it" in note and "not converged" not in note, note
 
 
+@pytest.mark.slow  # 19 s cold; the quadruped above keeps the stand solve in make test
 def test_a_biped_whose_feet_float_is_lowered_onto_them(tmp_path):
     ch = _load(tmp_path, "walker.xml", BIPED_XML, BIPED_YAML)
     before = _contact_heights(ch, _pose(ch, ch.mj_model.qpos0))

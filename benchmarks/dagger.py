@@ -59,24 +59,14 @@ def main():
                     help="an .npz of re-planning's executions: written on the first run, read on the next")
     ap.add_argument("--save-checkpoint", default=None,
                     help="write the last round's policy into a copy of the run's checkpoint (for cio-eval)")
-    ap.add_argument("--progress", type=float, default=None,
-                    help="weight of the progress term (the root near its schedule at t/T) in every re-plan "
-                         "(default: the run's); 0 makes the expert's action depend less on the time left")
-    ap.add_argument("--time-input", action="store_true",
-                    help="the network also sees the share of the segment left, (T - t)/T (a probe: how much do "
-                         "the labels depend on the time left?)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     expert_iterations = args.expert_iterations or args.iterations[0]
-    if args.time_input and (not args.fresh or args.checkpoint_row or args.save_checkpoint):
-        ap.error("--time-input needs --fresh (a network with one more input) and neither --checkpoint-row "
-                 "nor --save-checkpoint (cio_jax's policies see no time)")
     if args.save_checkpoint and args.segments:
         ap.error("--save-checkpoint keeps every training segment: leave out --segments")
 
-    import dataclasses
-
     run_cfg, setup, ecfg, state, meta = run_analysis.load(args)  # JAX configured before it is imported
+    import dataclasses
 
     import jax
     import jax.numpy as jnp
@@ -94,9 +84,6 @@ def main():
     axes = 2 if walker else 3
     pinned, _ = replanning.make_problem(ch, T, n_mem)
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), cfg.alpha)
-    if args.progress is not None:  # weights are pytree leaves: no recompile
-        params = params._replace(cost=params.cost._replace(
-            weights=dataclasses.replace(params.cost.weights, progress=args.progress)))
     axes_p = outer.PARAM_AXES
     state, params = run_analysis.first_segments(state, params, args.segments)
     x = state.x
@@ -114,7 +101,6 @@ def main():
                                 in_axes=(0, axes_p)))(x, params)
     result = {"checkpoint": args.checkpoint, "n_segments": N, "horizon": T, "iterations": args.iterations,
               "expert_iterations": expert_iterations,
-              "progress": float(params.cost.weights.progress), "time_input": args.time_input,
               "epochs": args.epochs, "learning_rate": rconfig.learning_rate, "noise": noise, "rows": []}
 
     def summarise(q):
@@ -139,8 +125,7 @@ def main():
     @functools.partial(jax.jit, static_argnums=0)
     def _policy_rollouts(pconfig, pol, iterations):
         def one(xi, p):
-            return mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, iterations, policy=(pconfig, pol),
-                                   time_input=args.time_input)
+            return mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, iterations, policy=(pconfig, pol))
         return jax.vmap(one, in_axes=(0, axes_p))(x, params)
 
     def policy_rollouts(pconfig, pol, iterations=0):  # 0: the policy scored, its states not labelled
@@ -168,11 +153,7 @@ def main():
                   for g, idx in a_groups.items()))
         stats = {"replan_cost_ratio_median": float(np.nanmedian(ratio)),
                  "replan_cost_ratio_p90": float(np.nanpercentile(ratio, 90)), "labels_kept": int(ok.sum())}
-        states = np.asarray(roll.states)
-        if args.time_input:
-            left = np.broadcast_to(((T - np.arange(T)) / T)[None, :, None], states.shape[:2] + (1,))
-            states = np.concatenate([states, left.astype(states.dtype)], axis=-1)
-        return states[ok], np.asarray(roll.labels)[ok], stats
+        return np.asarray(roll.states)[ok], np.asarray(roll.labels)[ok], stats
 
     print(f"{N} training segments of {T} steps; re-planning acts with {expert_iterations} LM iterations a step, "
           f"labels from {args.iterations} per re-plan; "
@@ -190,8 +171,6 @@ def main():
             np.savez(cache, **{k: np.asarray(v) for k, v in expert._asdict().items()})
     report("re-planning acts (MPC)", {**summarise(expert.q), "seconds": time.perf_counter() - t0})
     if args.source == "trajectories":
-        if args.time_input:
-            ap.error("--time-input needs --source replanning")
         inputs = np.asarray(s_bar.reshape(-1, s_bar.shape[-1]))
         targets = np.asarray(a_bar.reshape(-1, a_bar.shape[-1]))
     else:
@@ -221,12 +200,12 @@ def main():
                 key, sub = jax.random.split(key)
                 pol, err = fit(pconfig, pol, jnp.asarray(inputs), jnp.asarray(targets), sub)
                 t_fit = time.perf_counter() - t0
-            labels = iterations if k < args.rounds else 0
-            roll = policy_rollouts(pconfig, pol, labels)
+            label_iterations = iterations if k < args.rounds else 0  # the last round only scores
+            roll = policy_rollouts(pconfig, pol, label_iterations)
             name = "behaviour cloning" if k == 0 else f"DAgger round {k}, labels {iterations} it"
             row = {**summarise(roll.q), "train_error": bc_err if k == 0 else err, "samples": int(inputs.shape[0]),
-                   "fit_seconds": t_fit, "label_iterations": labels}
-            if labels:
+                   "fit_seconds": t_fit, "label_iterations": label_iterations}
+            if label_iterations:
                 new_inputs, new_targets, stats = labelled(roll)
                 inputs = np.concatenate([inputs, new_inputs])
                 targets = np.concatenate([targets, new_targets])

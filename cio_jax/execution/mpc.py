@@ -34,7 +34,7 @@ class MPCRollout(NamedTuple):
 
 def mpc_rollout(pinned: solver.BandedLeastSquares, ch: Character, econfig: execute.ExecConfig, weights,
                 x: Trajectory, params: coupling.CouplingParams, iterations: int, kick=None,
-                policy=None, time_input: bool = False) -> MPCRollout:
+                policy=None) -> MPCRollout:
     """Re-planning at every control step (an MPC upper bound of feedback): from the
     executed state of step t, the rest of the segment is re-optimised (`iterations` LM
     iterations, warm-started from the previous plan) and its first action executed by the
@@ -42,9 +42,7 @@ def mpc_rollout(pinned: solver.BandedLeastSquares, ch: Character, econfig: execu
 
     `policy = (PolicyConfig, Policy)`: the policy acts instead and the re-plans only label
     the states it reaches (DAgger's data collection: re-planning as the expert on the
-    learner's own states). `time_input`: the policy also sees the share of the segment
-    left, (T − t)/T, appended to s (a probe of how much the re-planned actions depend on
-    the time left, `benchmarks/dagger.py --time-input`). One segment; vmap for a batch."""
+    learner's own states). One segment; vmap for a batch."""
     S = x.q.shape[0]
     T = S - 1
     goal, heading = params.cost.task.goal, params.cost.task.heading
@@ -63,8 +61,7 @@ def mpc_rollout(pinned: solver.BandedLeastSquares, ch: Character, econfig: execu
         st = replanning.replan(pinned, plan, replanning.pin_params(params, executed, t), t, iterations)
         label = replanning.action_at(ch, st.x, t, heading)
         s = observation.observe(ch, state.q, state.r, state.v_prev, state.f_prev, goal, heading)
-        s_in = jnp.concatenate([s, ((T - t) / T)[None].astype(s.dtype)]) if time_input else s
-        a_des = label if policy is None else policy_lib.apply(policy[0], policy[1], s_in)
+        a_des = label if policy is None else policy_lib.apply(policy[0], policy[1], s)
         nxt, _ = execute.track_step(ch, econfig, weights, state, a_des, goal, heading)
         return (nxt, st.x, executed), (nxt.q, s, label, st.cost)
 

@@ -101,7 +101,7 @@ def step_feature_parts(ch, x, repeats):
     import jax
     import jax.numpy as jnp
 
-    from cio_jax.model import configuration, physics, rigid_body
+    from cio_jax.model import configuration, physics, rigid_body, rnea_derivatives
 
     q0, q1, q2 = x.q[:, :-2], x.q[:, 1:-1], x.q[:, 2:]
     diff = jax.vmap(jax.vmap(lambda a, b: configuration.difference(ch, a, b)))
@@ -113,7 +113,7 @@ def step_feature_parts(ch, x, repeats):
         "primal": lambda q, v, a, f, w: features(q, v, a, f, w),
         "jacobian in q": lambda q, v, a, f, w: jax.jacfwd(lambda y: features(y, v, a, f, w))(q),
         "jacobian in qvel": lambda q, v, a, f, w: jax.jacfwd(lambda y: features(q, y, a, f, w)[0])(v),
-        "mass matrix": lambda q, v, a, f, w: rigid_body.mass_matrix(ch, rigid_body.kinematics(ch, q)),
+        "mass matrix": lambda q, v, a, f, w: rnea_derivatives.mass_matrix(ch, rigid_body.kinematics(ch, q)),
         "whole jvp": lambda q, v, a, f, w: jax.jvp(lambda *z: physics.step_features(ch, *z),
                                                      (q, v, a, f, w), (q, v, a, f, w)),
     }

@@ -38,7 +38,7 @@ def jacfwd_step_features():
     import jax.numpy as jnp
     from jax.custom_derivatives import SymbolicZero
 
-    from cio_jax.model import physics, rigid_body
+    from cio_jax.model import physics, rnea_derivatives
 
     @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
     def step_features(ch, q, qvel, qacc, f, v_next):
@@ -57,7 +57,7 @@ def jacfwd_step_features():
         if active[1]:
             dtau = dtau + jax.jacfwd(lambda x: physics._features(ch, q, x, qacc, f, v_next)[0])(qvel) @ dqvel
         if active[2]:
-            dtau = dtau + rigid_body.mass_matrix(ch, kin) @ dqacc
+            dtau = dtau + rnea_derivatives.mass_matrix(ch, kin) @ dqacc
         if ch.n_contacts and (active[3] or active[4]):
             jac = physics.contact_jacobians(ch, kin, pos)
             if active[3]:

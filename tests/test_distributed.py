@@ -38,8 +38,11 @@ def _free_port() -> int:
 def _run(part: str, folder) -> list[dict]:
     """[process 0's, process 1's, the single process's] results of `part`."""
     env = dict(os.environ)
-    for name in ("XLA_FLAGS", devices.ENV_HOST_DEVICES, devices.ENV_DISTRIBUTED):
-        env.pop(name, None)  # one CPU device per process
+    for name in (devices.ENV_HOST_DEVICES, devices.ENV_DISTRIBUTED):
+        env.pop(name, None)
+    # one CPU device per process; the suite's other flags (its compile level, conftest.py) stay
+    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split()
+                                if "xla_force_host_platform_device_count" not in f)
     port = _free_port()
     names = ["process0", "process1", "single"]
     jobs = []

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 from helpers import point_jacobian, random_pose
 
-from cio_jax.model import rigid_body
+from cio_jax.model import rigid_body, rnea_derivatives
 from cio_jax.model.character import CharacterSpec, ModelOptionWarning, SpecError, load_character
 
 MODELS = pathlib.Path(__file__).parent / "models"
@@ -147,11 +147,11 @@ def test_fixed_tendons_that_act_are_refused_by_name(tmp_path, tendons, actuators
 
 
 def test_mass_matrix_matches_mj_fullm(states):
-    # The composite-rigid-body M(q) (`rnea_derivatives.mass_matrix`, which the custom JVP of
-    # physics.step_features uses, is checked against this one in test_rnea_derivatives.py).
+    # M(q) from the subtree inertias (`rnea_derivatives.mass_matrix`, used by the custom JVP of
+    # physics.step_features)
     m, q, v, a, _ = states
     ch = types.SimpleNamespace(mj_model=m)
-    full_of = jax.jit(lambda q: rigid_body.mass_matrix(ch, rigid_body.kinematics(ch, q)))
+    full_of = jax.jit(lambda q: rnea_derivatives.mass_matrix(ch, rigid_body.kinematics(ch, q)))
     for i in range(N_RANDOM):
         d = _c(m, q[i], v[i], a[i])
         full = np.zeros((m.nv, m.nv))

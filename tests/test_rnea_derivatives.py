@@ -166,9 +166,17 @@ def test_to_coordinates_inverts_the_tangent_map(tiny):
 
 
 def test_mass_matrix_from_subtree_inertias(tiny):
-    """`rnea_derivatives.mass_matrix` (the JVP's M(q) when q and q̇ carry no tangent) equals
-    `rigid_body.mass_matrix` (checked against mj_fullM) to rounding, 1e-12 relative."""
+    """`rnea_derivatives.mass_matrix` (the JVP's M(q) when q and q̇ carry no tangent) on the
+    ball-joint model equals MuJoCo's mj_fullM to rounding, 1e-12 relative (test_rigid_body.py
+    checks the hinge and free-joint models)."""
+    import mujoco
+
     q = _state(tiny, seed=4)[0]
-    ours, theirs = jax.jit(lambda q: (rnea_derivatives.mass_matrix(tiny, rigid_body.kinematics(tiny, q)),
-                                      rigid_body.mass_matrix(tiny, rigid_body.kinematics(tiny, q))))(q)
+    ours = jax.jit(lambda q: rnea_derivatives.mass_matrix(tiny, rigid_body.kinematics(tiny, q)))(q)
+    m = tiny.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(q)
+    mujoco.mj_forward(m, d)
+    theirs = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, theirs)
     np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-12 * np.abs(theirs).max())

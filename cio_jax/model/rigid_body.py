@@ -381,17 +381,6 @@ def inverse_dynamics(ch: Character, q, qvel, qacc) -> tuple[jax.Array, Kinematic
     return tau, kin
 
 
-def mass_matrix(ch: Character, kin: Kinematics) -> jax.Array:
-    """M(q) [nv, nv] including armature, by composite rigid bodies: M_jk = Σ_b [j, k ∈
-    chain(b)] S_jᵀ I_b S_k."""
-    m = ch.mj_model
-    s = kin.cdof
-    chain = jnp.asarray(chain_mask(m), s.dtype)  # [B, nv]
-    applied = jax.vmap(lambda v: _inertia_times(m, kin, jnp.broadcast_to(v, (m.nbody, 6))), out_axes=1)(s)
-    full = jnp.einsum("bj,bk,jx,bkx->jk", chain, chain, s, applied)  # applied: [B, nv, 6]
-    return full + jnp.diag(jnp.asarray(m.dof_armature, s.dtype))
-
-
 def mass_matrix_times(ch: Character, kin: Kinematics, qacc) -> jax.Array:
     """M(q) q̈ [nv] including armature (one RNE pass at rest without gravity)."""
     return (bias_and_inertia_forces(ch, kin, None, qacc)

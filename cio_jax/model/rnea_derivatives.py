@@ -163,7 +163,7 @@ def _mass(m: mujoco.MjModel, kin: Kinematics, s_i) -> jax.Array:
 
 
 def mass_matrix(ch: Character, kin: Kinematics) -> jax.Array:
-    """M(q) [nv, nv] with armature, from the subtree inertias (equals `rigid_body.mass_matrix`)."""
+    """M(q) [nv, nv] with armature, from the subtree inertias (checked against mj_fullM in test_rigid_body.py)."""
     return _mass(ch.mj_model, kin, _composite(ch.mj_model, kin)[2])
 
 

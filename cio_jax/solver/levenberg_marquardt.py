@@ -43,10 +43,17 @@ class Solution(NamedTuple):
     cost_history: jax.Array  # [iterations]
 
 
+def _like(value, ref):
+    """`value`, made to depend on `ref`: under vmap it is batched as `ref` is, so a loop
+    whose carry holds it is batched in one pass (JAX re-batches a scan's or while's body
+    until the carry's batching is a fixpoint: each pass re-traces the whole physics)."""
+    return jnp.where(jnp.isnan(ref), value, value)
+
+
 def init(problem: BandedLeastSquares, x, params, mu: float = 1e-2) -> SolverState:
     c = cost(problem, x, params)
-    return SolverState(x=x, cost=c, mu=jnp.asarray(mu, c.dtype), gradient_norm=jnp.inf * c,
-                       accepted=jnp.asarray(True))
+    return SolverState(x=x, cost=c, mu=_like(jnp.asarray(mu, c.dtype), c), gradient_norm=jnp.inf * c,
+                       accepted=_like(jnp.asarray(True), c))
 
 
 def damped(hessian: banded.BandedMatrix, mu) -> banded.BandedMatrix:
@@ -85,8 +92,8 @@ def iterate(problem: BandedLeastSquares, state: SolverState, params, trials: int
 
     # on rejection x stays: report its cost (the smaller of two summation orders, so the
     # history never rises by a rounding unit; `state.cost` may be unset, i.e. inf)
-    carry = (jnp.zeros((), dtype), state.x, jnp.minimum(state.cost, lin.cost), state.mu * 4.0**trials,
-             jnp.asarray(False))
+    carry = (_like(jnp.zeros((), dtype), lin.cost), state.x, jnp.minimum(state.cost, lin.cost),
+             state.mu * 4.0**trials, _like(jnp.asarray(False), lin.cost))
     _, x, c, mu_next, done = jax.lax.while_loop(lambda cr: (cr[0] < trials) & ~cr[4], trial, carry)
     return SolverState(x=x, cost=c, mu=jnp.clip(mu_next, mu_min, mu_max),
                        gradient_norm=jnp.sqrt(jnp.sum(lin.gradient**2)), accepted=done)

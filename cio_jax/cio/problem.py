@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax import devices, solver
+from cio_jax import devices, exported, solver
 from cio_jax.checks import at_least
 from cio_jax.cio import costs
 from cio_jax.cio import tasks as tasks_lib
@@ -62,21 +62,21 @@ def continuation(iteration, start: float, ramp_iterations: int):
     return jnp.minimum(1.0, start ** jnp.maximum(0.0, 1.0 - iteration / ramp_iterations))
 
 
-def batched_iterate(problem: solver.BandedLeastSquares):
+def batched_iterate(problem: solver.BandedLeastSquares, export_key: str | None = None):
     """jit(vmap(iterate)) over tasks, split over the devices (`devices.over_tasks`):
-    (state[N], tasks[N], weights, scale) → state[N]."""
+    (state[N], tasks[N], weights, scale) → state[N]. `export_key`: see `compiled_steps`."""
 
     def one(state, task, weights, scale):
         return solver.iterate(problem, state, CostParams(task, weights, scale))
 
-    return devices.on_mesh(jax.jit(devices.over_tasks(one, in_axes=(0, 0, None, None))))
+    return devices.on_mesh(_jit(devices.over_tasks(one, in_axes=(0, 0, None, None)), "lm_iterate", export_key))
 
 
-def batched_init(problem: solver.BandedLeastSquares):
+def batched_init(problem: solver.BandedLeastSquares, export_key: str | None = None):
     def one(x, task, weights, scale, mu):
         return solver.init(problem, x, CostParams(task, weights, scale), mu)
 
-    return devices.on_mesh(jax.jit(devices.over_tasks(one, in_axes=(0, 0, None, None, None))))
+    return devices.on_mesh(_jit(devices.over_tasks(one, in_axes=(0, 0, None, None, None)), "lm_init", export_key))
 
 
 def initial_trajectories(ch: Character, tasks: TaskData, horizon: int, n_memory: int = 0) -> Trajectory:
@@ -85,20 +85,27 @@ def initial_trajectories(ch: Character, tasks: TaskData, horizon: int, n_memory:
 
 
 @functools.lru_cache(maxsize=16)
-def compiled_steps(problem: solver.BandedLeastSquares):
-    """(init, iterate) for a batch of tasks, jitted once per problem."""
-    return batched_init(problem), batched_iterate(problem)
+def compiled_steps(problem: solver.BandedLeastSquares, export_key: str | None = None):
+    """(init, iterate) for a batch of tasks, jitted once per problem. With `export_key`
+    (every static input of `problem`: `exported.character_key(ch)` and the horizon), each
+    is traced and lowered once across runs (`cio_jax/exported.py`: a warm start)."""
+    return batched_init(problem, export_key), batched_iterate(problem, export_key)
+
+
+def _jit(fn, name: str, export_key: str | None):
+    return jax.jit(fn) if export_key is None else exported.cached(fn, name, export_key)
 
 
 def optimize_tasks(problem: solver.BandedLeastSquares, ch: Character, tasks: TaskData,
                    weights: CostWeights = CostWeights(), iterations: int = 100,
                    continuation_start: float = 1.0, ramp_iterations: int = 0, mu0: float = 1e-2,
-                   x0: Trajectory | None = None, callback=None) -> solver.SolverState:
+                   x0: Trajectory | None = None, callback=None, export_key: str | None = None) -> solver.SolverState:
     """Optimise all tasks at once from the trivial initialisation (or `x0`).
 
     Each iteration is one call of the compiled, vmapped LM step. `callback(k, state,
     physics_scale)` runs after iteration k (progress, logging); a non-finite cost stops
-    the run with an error naming the iteration and the tasks.
+    the run with an error naming the iteration and the tasks. `export_key`: see
+    `compiled_steps`.
     """
     weights.validate()
     tasks_lib.check_tasks(tasks)
@@ -107,7 +114,7 @@ def optimize_tasks(problem: solver.BandedLeastSquares, ch: Character, tasks: Tas
     horizon = problem.n_steps - 1
     if x0 is None:
         x0 = initial_trajectories(ch, tasks, horizon, int(problem.tangent_size - trajectory.tangent_size(ch, 0)))
-    init, step = compiled_steps(problem)
+    init, step = compiled_steps(problem, export_key)
     dtype = tasks.goal.dtype
     scale0 = continuation(0, continuation_start, ramp_iterations)
     state = init(x0, tasks, weights, jnp.asarray(scale0, dtype), jnp.asarray(mu0, dtype))

@@ -53,11 +53,13 @@ def nearest_donors(ch: Character, tasks: TaskData, passing: np.ndarray) -> np.nd
 
 def restart_stuck(problem: solver.BandedLeastSquares, ch: Character, tasks: TaskData,
                   weights: CostWeights, state: solver.SolverState, stuck: np.ndarray,
-                  iterations: int, mu0: float = 1e-2, callback=None) -> tuple[solver.SolverState, dict]:
+                  iterations: int, mu0: float = 1e-2, callback=None,
+                  export_key: str | None = None) -> tuple[solver.SolverState, dict]:
     """Restart the `stuck` tasks ([N] bool) from their nearest passing neighbour's
     trajectory (`nearest_donors`) for `iterations` LM iterations at full physics; keep a
     restarted trajectory where its cost is lower. Returns the new state and a report
-    {"restarted": [task], "donors": [task], "improved": [task]}."""
+    {"restarted": [task], "donors": [task], "improved": [task]}. `export_key`: as for
+    `problem.compiled_steps`."""
     stuck = np.asarray(stuck, bool)
     donors = nearest_donors(ch, tasks, ~stuck)
     report = {"restarted": [], "donors": [], "improved": []}
@@ -65,7 +67,7 @@ def restart_stuck(problem: solver.BandedLeastSquares, ch: Character, tasks: Task
         return state, report
     x0 = jax.tree.map(lambda a: a[jnp.asarray(donors)], state.x)
     new = problem_lib.optimize_tasks(problem, ch, tasks, weights, iterations, 1.0, 0, mu0, x0=x0,
-                                     callback=callback)
+                                     callback=callback, export_key=export_key)
     better = stuck & (np.asarray(new.cost) < np.asarray(state.cost))
     keep = jnp.asarray(better)
 
@@ -81,7 +83,8 @@ def restart_stuck(problem: solver.BandedLeastSquares, ch: Character, tasks: Task
 def restart_rounds(problem: solver.BandedLeastSquares, ch: Character, tasks: TaskData, weights: CostWeights,
                    state: solver.SolverState, criteria: dict, rounds: int = 1, iterations: int = 150,
                    mu0: float = 1e-2, callback=None, on_round=None,
-                   per_task: list[dict] | None = None) -> tuple[solver.SolverState, list[dict], list[dict]]:
+                   per_task: list[dict] | None = None,
+                   export_key: str | None = None) -> tuple[solver.SolverState, list[dict], list[dict]]:
     """Up to `rounds` rounds of `restart_stuck` on the tasks that fail `criteria`
     (`metrics.passes`), each of `iterations` LM iterations; after `optimize_tasks`.
 
@@ -92,7 +95,7 @@ def restart_rounds(problem: solver.BandedLeastSquares, ch: Character, tasks: Tas
     report), round counting from 1. `per_task`: the metrics of `state` if already
     computed (`metrics.batch_metrics`). A non-finite cost raises FloatingPointError
     naming the round. Returns (state, the tasks' metrics of that state, the rounds'
-    reports {"restarted", "donors", "improved"})."""
+    reports {"restarted", "donors", "improved"}). `export_key`: as for `problem.compiled_steps`."""
     rounds = at_least("rounds", rounds, 0)
     per_task = metrics_lib.batch_metrics(ch, state.x, tasks) if per_task is None else per_task
     reports: list[dict] = []
@@ -104,7 +107,7 @@ def restart_rounds(problem: solver.BandedLeastSquares, ch: Character, tasks: Tas
             on_round(round_, stuck, None)
         try:
             state, report = restart_stuck(problem, ch, tasks, weights, state, stuck, iterations, mu0,
-                                          callback=callback)
+                                          callback=callback, export_key=export_key)
         except FloatingPointError as e:
             raise FloatingPointError(f"in restart {round_}: {e}") from None
         reports.append(report)

@@ -25,6 +25,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     import jax
     import jax.numpy as jnp
 
+    from cio_jax import exported
     from cio_jax.cio import metrics, problem, restarts
     from cio_jax.cio import tasks as tasks_mod
     from cio_jax.model import render
@@ -47,7 +48,9 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     task_data = tasks_mod.sample_tasks(ch, jax.random.PRNGKey(cfg.seed), cfg.n_tasks, cfg.distance,
                                        cfg.max_heading_offset_deg)
     prob = problem.make_problem(ch, cfg.horizon)
-    init, step = problem.compiled_steps(prob)
+    # the traced program is kept beside the compilation cache: a warm run skips tracing (cio_jax/exported.py)
+    export_key = f"{exported.character_key(ch)}|horizon={cfg.horizon}" if cfg.export else None
+    init, step = problem.compiled_steps(prob, export_key)
     x0 = problem.initial_trajectories(ch, task_data, cfg.horizon)
     dtype = task_data.goal.dtype
     scalar = jnp.asarray(1.0, dtype)
@@ -81,7 +84,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     try:
         state = problem.optimize_tasks(prob, ch, task_data, weights, cfg.iterations,
                                        cfg.continuation.start, cfg.continuation.ramp_iterations,
-                                       cfg.mu0, x0=x0, callback=log)
+                                       cfg.mu0, x0=x0, callback=log, export_key=export_key)
     except FloatingPointError as e:
         raise SystemExit(f"[cio-optimize] stopped: {e}") from None
     jax.block_until_ready(state.x)
@@ -105,7 +108,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     try:
         state, per_task, restart_log = restarts.restart_rounds(
             prob, ch, task_data, weights, state, criteria, cfg.restarts, cfg.restart_iterations, cfg.mu0,
-            callback=log_restart, on_round=log_round)
+            callback=log_restart, on_round=log_round, export_key=export_key)
     except FloatingPointError as e:
         raise SystemExit(f"[cio-optimize] stopped {e}") from None
     solve_s = time.perf_counter() - t_start

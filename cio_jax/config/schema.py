@@ -122,6 +122,7 @@ class OptimizeSettings:
     render: OptimizeRender = dataclasses.field(default_factory=OptimizeRender)
     x64: bool = True  # float64 (recommended: the problems are stiff)
     compilation_cache: Optional[str] = CLI_CACHE
+    export: bool = True  # keep the traced program beside the compilation cache: a warm start skips tracing (cio_jax/exported.py)
 
 
 @dataclasses.dataclass

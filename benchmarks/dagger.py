@@ -18,6 +18,11 @@ final distance to the goal, the share ending within 0.2 m, falls (walkers). The
 checkpoint's own policy and re-planning itself (MPC) are the rows before and after.
 The last round's rollouts label nothing (no re-plans: they only score its policy).
 
+`--coupling α1 α2 …` couples each labelling re-plan to the acting policy, √α (a − π(s))
+at every step (`replanning.coupled_problem`: the paper's coupling term, guided policy
+search's trust region), so the label is the best correction near the policy's own action;
+one compiled rollout serves every α (traced).
+
 `--iterations K1 K2 …` sweeps the labels' LM iterations (how far each re-plan from a
 state off the trajectory converges): the rounds are run once per K from the same
 behaviour-cloned policy, with one compiled rollout (the iteration count is traced).
@@ -41,6 +46,9 @@ def main():
     ap.add_argument("--rounds", type=int, default=4, help="DAgger rounds after behaviour cloning")
     ap.add_argument("--iterations", type=int, nargs="+", default=[3],
                     help="LM iterations of each re-plan that labels a policy's state (several: a sweep)")
+    ap.add_argument("--coupling", type=float, nargs="+", default=None,
+                    help="α of the labelling re-plans' coupling √α (a − π(s)) to the acting policy "
+                         "(several: a sweep; default: uncoupled re-plans)")
     ap.add_argument("--expert-iterations", type=int, default=None,
                     help="LM iterations of each re-plan when re-planning acts (default: the first of --iterations)")
     ap.add_argument("--epochs", type=int, default=200, help="regression sweeps over the data per round")
@@ -100,6 +108,7 @@ def main():
     own_cost = jax.jit(jax.vmap(lambda xi, p: solver.cost(pinned, xi, replanning.pin_params(p, xi, 0)),
                                 in_axes=(0, axes_p)))(x, params)
     result = {"checkpoint": args.checkpoint, "n_segments": N, "horizon": T, "iterations": args.iterations,
+              "coupling": args.coupling,
               "expert_iterations": expert_iterations,
               "epochs": args.epochs, "learning_rate": rconfig.learning_rate, "noise": noise, "rows": []}
 
@@ -122,14 +131,17 @@ def main():
               f"within {row['within_0.2m']:.2f}{extra}", flush=True)
         result["rows"].append({"name": name, **row})
 
-    @functools.partial(jax.jit, static_argnums=0)
-    def _policy_rollouts(pconfig, pol, iterations):
+    @functools.partial(jax.jit, static_argnums=(0, 4))
+    def _policy_rollouts(pconfig, pol, iterations, alpha, coupled):
         def one(xi, p):
-            return mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, iterations, policy=(pconfig, pol))
+            return mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, iterations, policy=(pconfig, pol),
+                                   alpha=alpha if coupled else None)
         return jax.vmap(one, in_axes=(0, axes_p))(x, params)
 
-    def policy_rollouts(pconfig, pol, iterations=0):  # 0: the policy scored, its states not labelled
-        return _policy_rollouts(pconfig, pol, jnp.asarray(iterations, jnp.int32))
+    def policy_rollouts(pconfig, pol, iterations=0, alpha=None):  # 0: the policy scored, its states not labelled
+        coupled = alpha is not None and iterations > 0
+        return _policy_rollouts(pconfig, pol, jnp.asarray(iterations, jnp.int32),
+                                jnp.asarray(0.0 if alpha is None else alpha, x.q.dtype), coupled)
 
     def fit(pconfig, pol, inputs, targets, key):
         opt_state = regression.optimizer(rconfig).init(pol.net)
@@ -192,7 +204,8 @@ def main():
     bc_pol, bc_err = fit(pconfig, pol, jnp.asarray(inputs), jnp.asarray(targets), sub)
     t_fit = time.perf_counter() - t0
     bc_data = (inputs, targets)
-    for iterations in args.iterations if args.rounds else [0]:
+    sweep = [(k, a) for k in args.iterations for a in (args.coupling or [None])] if args.rounds else [(0, None)]
+    for iterations, alpha in sweep:
         pol, (inputs, targets) = bc_pol, bc_data
         for k in range(args.rounds + 1):
             t0 = time.perf_counter()
@@ -201,10 +214,11 @@ def main():
                 pol, err = fit(pconfig, pol, jnp.asarray(inputs), jnp.asarray(targets), sub)
                 t_fit = time.perf_counter() - t0
             label_iterations = iterations if k < args.rounds else 0  # the last round only scores
-            roll = policy_rollouts(pconfig, pol, label_iterations)
-            name = "behaviour cloning" if k == 0 else f"DAgger round {k}, labels {iterations} it"
+            roll = policy_rollouts(pconfig, pol, label_iterations, alpha)
+            name = "behaviour cloning" if k == 0 else f"DAgger round {k}, labels {iterations} it" + (
+                "" if alpha is None else f", α {alpha:g}")
             row = {**summarise(roll.q), "train_error": bc_err if k == 0 else err, "samples": int(inputs.shape[0]),
-                   "fit_seconds": t_fit, "label_iterations": label_iterations}
+                   "fit_seconds": t_fit, "label_iterations": label_iterations, "coupling": alpha}
             if label_iterations:
                 new_inputs, new_targets, stats = labelled(roll)
                 inputs = np.concatenate([inputs, new_inputs])

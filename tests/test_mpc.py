@@ -1,6 +1,6 @@
 """Re-planning at every control step (execution/mpc.py) on the tiny hopper, T = 10.
 
-Both tests are slow: a rollout of re-plans compiles for minutes on 2 cores (the MPC step
+All three are slow: a rollout of re-plans compiles for minutes on 2 cores (the MPC step
 nests the banded LM solver inside the execution's scan).
 
   * The policy mode executes the policy exactly: a network whose output layer is zero
@@ -12,6 +12,8 @@ nests the banded LM solver inside the execution's scan).
     step wins part of it back (measured in the docstring of the test). The hopper cannot
     win much back in nine 50 ms steps; on the real characters over 40 steps re-planning
     holds where open loop fails (docs/experiments.md §20, benchmarks/feedback_ladder.py).
+  * The labelling re-plan coupled to a policy (DAgger's labels, benchmarks/dagger.py
+    `--coupling`): α = 0 is the plain re-plan, a large α gives the policy's own action.
 """
 
 import jax
@@ -25,7 +27,7 @@ from cio_jax.evaluation import evaluate
 from cio_jax.execution import execute, mpc
 from cio_jax.joint import coupling, observation, replanning
 from cio_jax.joint import policy as policy_lib
-from cio_jax.model import trajectory
+from cio_jax.model import configuration, trajectory
 
 T, NR, KICK_STEP, KICK_SPEED = 10, 1, 1, 0.5
 
@@ -93,3 +95,38 @@ def test_replanning_steers_back_from_a_kick(case):
                                            - np.asarray(task.goal)[:2]))
     d_open, d_mpc = final(open_loop), final(closed)
     assert d_open > 0.4 and d_mpc < d_open - 0.03, (d_mpc, d_open)
+
+
+@pytest.mark.slow  # another re-plan program (the policy's Jacobians inside): ~1 min of compile
+def test_the_coupled_replan_moves_its_label_to_the_policy(case):
+    """`replanning.coupled_problem`: the re-plan from step t with √α (a − π(s)) at every
+    step. α = 0 is the uncoupled re-plan (same iterations: rounding, 1e-8 relative); the
+    label's distance to the policy's own action at the (pinned) state s^t shrinks with α.
+    Measured, 30 LM iterations from step 3 moved 0.02 off the plan: 3.51 uncoupled, 3.46
+    at α = 1, 0.52 at α = 1e6 (the bound: a quarter of the uncoupled distance)."""
+    ch, pinned, weights, x, params = case
+    t, iterations = 3, 30
+    ds, da = observation.sizes(ch, NR)
+    pconfig = policy_lib.PolicyConfig(hidden=8, layers=1)
+    pol = policy_lib.init(pconfig, jax.random.PRNGKey(1), ds, da)
+    coupled = replanning.coupled_problem(pinned, ch, pconfig)
+    start = x._replace(q=x.q.at[t].add(0.02))  # a state off the plan: the pin moves step t
+    pin = replanning.PinParams(params.cost, params.ptask, start, *replanning.pin_weights(T + 1, t))
+    task = params.cost.task
+
+    @jax.jit
+    def labels(alphas):
+        plain = replanning.action_at(ch, replanning.replan(pinned, x, pin, t, iterations).x, t, task.heading)
+        one = lambda a: replanning.action_at(ch, replanning.replan(  # noqa: E731
+            coupled, x, replanning.coupled_params(ch, pin, pol, a), t, iterations).x, t, task.heading)
+        return plain, jax.vmap(one)(alphas)
+
+    plain, (free, middle, tight) = labels(jnp.asarray([0.0, 1.0, 1e6]))
+    np.testing.assert_allclose(free, plain, rtol=1e-8, atol=1e-8)
+    s_t = observation.observe(ch, start.q[t], start.r[t],
+                              configuration.difference(ch, start.q[t - 1], start.q[t]) / ch.dt,
+                              start.f[t - 1], task.goal, task.heading)
+    target = policy_lib.apply(pconfig, pol, s_t)
+    gap = lambda a: float(np.linalg.norm(np.asarray(a) - np.asarray(target)))  # noqa: E731
+    assert gap(tight) < gap(middle) < gap(plain), (gap(tight), gap(middle), gap(plain))
+    assert gap(tight) < 0.25 * gap(plain), (gap(tight), gap(plain))

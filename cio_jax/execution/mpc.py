@@ -29,12 +29,12 @@ class MPCRollout(NamedTuple):
     q: jax.Array  # [S, nq] executed poses
     states: jax.Array  # [T, ds] the sensed state s^t at each executed state
     labels: jax.Array  # [T, da] the re-planned first action a*^t there (what re-planning would do)
-    cost: jax.Array  # [T] the re-plan's cost (a label from a re-plan that blew up is not data)
+    cost: jax.Array  # [T] the re-plan's cost, coupling left out (a label from a re-plan that blew up is not data)
 
 
 def mpc_rollout(pinned: solver.BandedLeastSquares, ch: Character, econfig: execute.ExecConfig, weights,
                 x: Trajectory, params: coupling.CouplingParams, iterations: int, kick=None,
-                policy=None) -> MPCRollout:
+                policy=None, alpha=None) -> MPCRollout:
     """Re-planning at every control step (an MPC upper bound of feedback): from the
     executed state of step t, the rest of the segment is re-optimised (`iterations` LM
     iterations, warm-started from the previous plan) and its first action executed by the
@@ -42,11 +42,15 @@ def mpc_rollout(pinned: solver.BandedLeastSquares, ch: Character, econfig: execu
 
     `policy = (PolicyConfig, Policy)`: the policy acts instead and the re-plans only label
     the states it reaches (DAgger's data collection: re-planning as the expert on the
-    learner's own states). One segment; vmap for a batch."""
+    learner's own states). With `alpha` (may be traced) those re-plans carry the coupling
+    √α (a − π(s)) to the acting policy at every step (`replanning.coupled_problem`), so a
+    label is the best correction near the policy's own actions. One segment; vmap for a batch."""
     S = x.q.shape[0]
     T = S - 1
     goal, heading = params.cost.task.goal, params.cost.task.heading
     start = execute.ExecState(q=x.q[0], v_prev=params.ptask.v_prev, f_prev=params.ptask.f_prev, r=x.r[0])
+    coupled = policy is not None and alpha is not None
+    problem = replanning.coupled_problem(pinned, ch, policy[0]) if coupled else pinned
     kick_step, kick_v = (jnp.asarray(-1), jnp.zeros(ch.nv, x.q.dtype)) if kick is None else kick
 
     def body(carry, t):
@@ -58,12 +62,16 @@ def mpc_rollout(pinned: solver.BandedLeastSquares, ch: Character, econfig: execu
                               f=executed.f.at[jnp.maximum(t - 1, 0)].set(
                                   jnp.where(t > 0, state.f_prev, executed.f[0])),
                               r=executed.r.at[t].set(state.r))
-        st = replanning.replan(pinned, plan, replanning.pin_params(params, executed, t), t, iterations)
+        pin = replanning.pin_params(params, executed, t)
+        if coupled:
+            pin = replanning.coupled_params(ch, pin, policy[1], alpha)
+        st = replanning.replan(problem, plan, pin, t, iterations)
         label = replanning.action_at(ch, st.x, t, heading)
         s = observation.observe(ch, state.q, state.r, state.v_prev, state.f_prev, goal, heading)
         a_des = label if policy is None else policy_lib.apply(policy[0], policy[1], s)
         nxt, _ = execute.track_step(ch, econfig, weights, state, a_des, goal, heading)
-        return (nxt, st.x, executed), (nxt.q, s, label, st.cost)
+        cost = solver.cost(pinned, st.x, pin.pin) if coupled else st.cost  # the re-plan's own cost
+        return (nxt, st.x, executed), (nxt.q, s, label, cost)
 
     _, (qs, states, labels, cost) = jax.lax.scan(body, (start, x, x), jnp.arange(T))
     return MPCRollout(q=jnp.concatenate([x.q[:1], qs]), states=states, labels=labels, cost=cost)

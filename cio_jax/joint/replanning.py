@@ -102,6 +102,49 @@ def make_problem(ch: Character, horizon: int, n_memory: int) -> tuple[solver.Ban
     return free.with_terms(pin), free
 
 
+class CoupledPinParams(NamedTuple):
+    """The re-planning parameters with the coupling to a policy (`coupled_problem`)."""
+
+    pin: PinParams
+    coupling: coupling.CouplingParams  # the policy and α; no noise, no gains, no proximal term
+
+
+def _on_pin(fn, window, s, p: CoupledPinParams):
+    return fn(window, s, p.pin)
+
+
+def _on_coupling(fn, window, s, p: CoupledPinParams):
+    return fn(window, s, p.coupling)
+
+
+def coupled_problem(pinned: solver.BandedLeastSquares, ch: Character,
+                    config) -> solver.BandedLeastSquares:
+    """`pinned` with the joint method's policy term √α (a^τ − π(s^τ)) at every step, on
+    `CoupledPinParams`: a re-plan that stays near what the policy would do, as the paper's
+    trajectories do (guided policy search's trust region), so its first action is a
+    correction the network can reach. On the pinned steps the term is a constant."""
+    T = pinned.n_steps - 1
+    wrapped = tuple(solver.WindowTerm(t.name, t.width, t.starts, functools.partial(_on_pin, t.fn), t.tangent_mask)
+                    for t in pinned.terms)
+    policy_term = lambda first: functools.partial(  # noqa: E731
+        _on_coupling, functools.partial(coupling._policy_residual, ch, config, first))
+    extra = [solver.WindowTerm("policy_start", 2, (0,), policy_term(True))]
+    if T >= 2:
+        extra.append(solver.WindowTerm("policy", 3, tuple(range(T - 1)), policy_term(False)))
+    return dataclasses.replace(pinned, terms=wrapped + tuple(extra))
+
+
+def coupled_params(ch: Character, pin: PinParams, policy, alpha) -> CoupledPinParams:
+    """`pin` coupled to `policy` with weight α (no sensor noise, no gains, no proximal term)."""
+    S, n_memory = pin.target.r.shape
+    ds, da = observation.sizes(ch, n_memory)
+    dtype = pin.target.q.dtype
+    return CoupledPinParams(pin=pin, coupling=coupling.CouplingParams(
+        cost=pin.cost, ptask=pin.ptask, policy=policy, noise=jnp.zeros((S - 1, ds), dtype),
+        gains=jnp.zeros((S - 1, da, ds), dtype), reference=pin.target, alpha=jnp.asarray(alpha, dtype),
+        eta=jnp.zeros((), dtype)))
+
+
 def pin_params(p: coupling.CouplingParams, target: Trajectory, t, weight: float = PIN_WEIGHT) -> PinParams:
     """The re-planning parameters of a segment (its task and incoming state from `p`)
     pinned to `target` up to step t."""
@@ -120,8 +163,9 @@ def pinned_start(x: Trajectory, target: Trajectory, t) -> Trajectory:
 def replan(pinned: solver.BandedLeastSquares, x, params: PinParams, t, iterations, mu0: float = 1e-2):
     """`iterations` LM iterations of one segment's re-planning problem from x (its pinned
     entries first set to the target). Returns the SolverState. `t` and `iterations` may be
-    traced: one compiled re-plan serves every step and every iteration count."""
-    x = pinned_start(x, params.target, t)
+    traced: one compiled re-plan serves every step and every iteration count. `params` may
+    be `CoupledPinParams` (with `coupled_problem`)."""
+    x = pinned_start(x, (params.pin if isinstance(params, CoupledPinParams) else params).target, t)
     st = solver.init(pinned, x, params, mu0)
     return jax.lax.fori_loop(0, iterations, lambda _, s: solver.iterate(pinned, s, params), st)
 

@@ -23,10 +23,6 @@ at every step (`replanning.coupled_problem`: the paper's coupling term, guided p
 search's trust region), so the label is the best correction near the policy's own action;
 one compiled rollout serves every α (traced).
 
-`--noise-std K1 K2 …` sets the sensor noise per input component to K × its std in round
-0's data (the network's normalised units, issue 27 item 4), each K from its own behaviour
-cloning.
-
 `--iterations K1 K2 …` sweeps the labels' LM iterations (how far each re-plan from a
 state off the trajectory converges): the rounds are run once per K from the same
 behaviour-cloned policy, with one compiled rollout (the iteration count is traced).
@@ -59,9 +55,6 @@ def main():
     ap.add_argument("--learning-rate", type=float, default=None, help="(default: the run's)")
     ap.add_argument("--segments", type=int, default=None, help="only the first K training segments")
     ap.add_argument("--noise", type=float, default=None, help="sensor noise σ_ε on the inputs (default: the run's)")
-    ap.add_argument("--noise-std", type=float, nargs="+", default=None,
-                    help="σ_ε per input component = K × that component's std in round 0's data (the "
-                         "network's normalised units; several: a sweep, each from its own behaviour cloning)")
     ap.add_argument("--max-cost-ratio", type=float, default=10.0,
                     help="labels whose re-plan costs more than this × X̄'s own are dropped")
     ap.add_argument("--fall-ratio", type=float, default=0.7)
@@ -150,10 +143,10 @@ def main():
         return _policy_rollouts(pconfig, pol, jnp.asarray(iterations, jnp.int32),
                                 jnp.asarray(0.0 if alpha is None else alpha, x.q.dtype), coupled)
 
-    def fit(pconfig, pol, inputs, targets, key, sigma):
+    def fit(pconfig, pol, inputs, targets, key):
         opt_state = regression.optimizer(rconfig).init(pol.net)
         k_noise, k_pass = jax.random.split(key)
-        eps = jnp.asarray(sigma, inputs.dtype) * jax.random.normal(k_noise, inputs.shape, inputs.dtype)
+        eps = noise * jax.random.normal(k_noise, inputs.shape, inputs.dtype)
         samples = regression.Samples(inputs + eps, targets)
         out = jax.jit(lambda p, o, s, k: regression.regression_pass(pconfig, rconfig, p, o, s, k, 1.0, 0.0))(
             pol, opt_state, samples, k_pass)
@@ -206,38 +199,32 @@ def main():
         norm = policy_lib.normalizer(jnp.asarray(inputs), jnp.asarray(targets), pconfig.std_floor)
         key, sub = jax.random.split(key)
         pol = policy_lib.init(pconfig, sub, inputs.shape[1], targets.shape[1], norm=norm)
-    key, bc_key = jax.random.split(key)
-    init_pol, bc_data = pol, (inputs, targets)
-    spread = np.maximum(np.std(inputs, axis=0), pconfig.std_floor)  # the normaliser's units
-    sigmas = [(None, noise)] if args.noise_std is None else [(k, k * spread) for k in args.noise_std]
+    key, sub = jax.random.split(key)
+    t0 = time.perf_counter()
+    bc_pol, bc_err = fit(pconfig, pol, jnp.asarray(inputs), jnp.asarray(targets), sub)
+    bc_fit = time.perf_counter() - t0
+    bc_data = (inputs, targets)
     sweep = [(k, a) for k in args.iterations for a in (args.coupling or [None])] if args.rounds else [(0, None)]
-    for noise_std, sigma in sigmas:  # each noise level from its own behaviour cloning (the same key)
-        t0 = time.perf_counter()
-        bc_pol, bc_err = fit(pconfig, init_pol, jnp.asarray(bc_data[0]), jnp.asarray(bc_data[1]), bc_key, sigma)
-        bc_fit = time.perf_counter() - t0
-        for iterations, alpha in sweep:
-            pol, (inputs, targets), t_fit = bc_pol, bc_data, bc_fit
-            for k in range(args.rounds + 1):
-                t0 = time.perf_counter()
-                if k:
-                    key, sub = jax.random.split(key)
-                    pol, err = fit(pconfig, pol, jnp.asarray(inputs), jnp.asarray(targets), sub, sigma)
-                    t_fit = time.perf_counter() - t0
-                label_iterations = iterations if k < args.rounds else 0  # the last round only scores
-                roll = policy_rollouts(pconfig, pol, label_iterations, alpha)
-                name = ("behaviour cloning" if k == 0 else f"DAgger round {k}, labels {iterations} it"
-                        + ("" if alpha is None else f", α {alpha:g}"))
-                if noise_std is not None:
-                    name += f", σ_ε {noise_std:g} std"
-                row = {**summarise(roll.q), "train_error": bc_err if k == 0 else err,
-                       "samples": int(inputs.shape[0]), "fit_seconds": t_fit, "label_iterations": label_iterations,
-                       "coupling": alpha, "noise_std": noise_std}
-                if label_iterations:
-                    new_inputs, new_targets, stats = labelled(roll)
-                    inputs = np.concatenate([inputs, new_inputs])
-                    targets = np.concatenate([targets, new_targets])
-                    row.update(stats)
-                report(name, {**row, "seconds": time.perf_counter() - t0})
+    for iterations, alpha in sweep:
+        pol, (inputs, targets), t_fit = bc_pol, bc_data, bc_fit
+        for k in range(args.rounds + 1):
+            t0 = time.perf_counter()
+            if k:
+                key, sub = jax.random.split(key)
+                pol, err = fit(pconfig, pol, jnp.asarray(inputs), jnp.asarray(targets), sub)
+                t_fit = time.perf_counter() - t0
+            label_iterations = iterations if k < args.rounds else 0  # the last round only scores
+            roll = policy_rollouts(pconfig, pol, label_iterations, alpha)
+            name = "behaviour cloning" if k == 0 else f"DAgger round {k}, labels {iterations} it" + (
+                "" if alpha is None else f", α {alpha:g}")
+            row = {**summarise(roll.q), "train_error": bc_err if k == 0 else err, "samples": int(inputs.shape[0]),
+                   "fit_seconds": t_fit, "label_iterations": label_iterations, "coupling": alpha}
+            if label_iterations:
+                new_inputs, new_targets, stats = labelled(roll)
+                inputs = np.concatenate([inputs, new_inputs])
+                targets = np.concatenate([targets, new_targets])
+                row.update(stats)
+            report(name, {**row, "seconds": time.perf_counter() - t0})
     run_analysis.write(args, "dagger.json", result)
     if args.save_checkpoint:  # the run's state and config with this policy: cio-eval scores it on new goals
         from omegaconf import OmegaConf

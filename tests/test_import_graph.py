@@ -2,7 +2,7 @@
 (docs/design.md §2), read from the source with `ast` (every import, also those inside
 functions), so nothing is imported or compiled.
 
-    checks, devices (and the package's __init__)   validation, the device split: no physics
+    checks, devices, exported (and __init__)       validation, the device split, AOT export: no physics
     linalg                                          block-banded Cholesky
     solver                                          window least squares, Levenberg–Marquardt
     model                                           characters, kinematics, dynamics
@@ -21,7 +21,7 @@ import cio_jax
 
 PACKAGE = pathlib.Path(cio_jax.__file__).resolve().parent
 FLOORS = (
-    ("", "checks", "devices"),  # "": the package's __init__ (its public names load lazily)
+    ("", "checks", "devices", "exported"),  # "": the package's __init__ (its public names load lazily)
     ("linalg",),
     ("solver",),
     ("model",),

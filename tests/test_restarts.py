@@ -99,7 +99,7 @@ def test_restart_rounds_runs_rounds_until_none_improves(monkeypatch):
     computed, rounds, seen = [], [], []
     monkeypatch.setattr(metrics, "batch_metrics", lambda ch, x, t: computed.append(x) or after)
 
-    def one_round(problem_, ch, t, w, state, stuck, iterations, mu0, callback=None):
+    def one_round(problem_, ch, t, w, state, stuck, iterations, mu0, callback=None, export_key=None):
         rounds.append((state, stuck.tolist(), iterations, mu0))
         improved = [2] if len(rounds) == 1 else []
         return _State(state.x + 1), {"restarted": [2], "donors": [1], "improved": improved}

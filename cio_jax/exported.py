@@ -127,18 +127,21 @@ class cached:  # noqa: N801  (used like a function: cached(fn, name, key), as ja
         self._programs[digest] = (jax.jit(exported.call), out_tree)
         return self._programs[digest]
 
+    def _prepared(self, args):
+        leaves, in_tree = jax.tree.flatten(args)
+        run, out_tree = self._program([_spec(leaf) for leaf in leaves], in_tree)
+        return leaves, in_tree, run, out_tree
+
     def __call__(self, *args):
         if not self._active():
             return self._jit(*args)
-        leaves, in_tree = jax.tree.flatten(args)
-        run, out_tree = self._program([_spec(leaf) for leaf in leaves], in_tree)
+        leaves, _, run, out_tree = self._prepared(args)
         return jax.tree.unflatten(out_tree, run(*leaves))
 
     def lower(self, *args):
         if not self._active():
             return self._jit.lower(*args)
-        leaves, in_tree = jax.tree.flatten(args)
-        run, out_tree = self._program([_spec(leaf) for leaf in leaves], in_tree)
+        leaves, in_tree, run, out_tree = self._prepared(args)
         return _Lowered(run.lower(*leaves), in_tree, out_tree)
 
 

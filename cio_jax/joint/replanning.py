@@ -108,6 +108,10 @@ class CoupledPinParams(NamedTuple):
     pin: PinParams
     coupling: coupling.CouplingParams  # the policy and α; no noise, no gains, no proximal term
 
+    @property
+    def target(self) -> Trajectory:  # what `replan` pins to, as for PinParams
+        return self.pin.target
+
 
 def _on_pin(fn, window, s, p: CoupledPinParams):
     return fn(window, s, p.pin)
@@ -165,7 +169,7 @@ def replan(pinned: solver.BandedLeastSquares, x, params: PinParams, t, iteration
     entries first set to the target). Returns the SolverState. `t` and `iterations` may be
     traced: one compiled re-plan serves every step and every iteration count. `params` may
     be `CoupledPinParams` (with `coupled_problem`)."""
-    x = pinned_start(x, (params.pin if isinstance(params, CoupledPinParams) else params).target, t)
+    x = pinned_start(x, params.target, t)
     st = solver.init(pinned, x, params, mu0)
     return jax.lax.fori_loop(0, iterations, lambda _, s: solver.iterate(pinned, s, params), st)
 

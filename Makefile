@@ -30,7 +30,7 @@ install: sysdeps $(STAMP)
 DEMO_EXPERIMENT ?= swimmer
 demo: install
 	$(VENV)/bin/cio-train experiment=$(DEMO_EXPERIMENT) n_trials=4 n_branches=1 outer_iterations=80 outer.warmup=50 \
-	  outer.fit_warmup=10 policy.hidden=64 policy.layers=2 regression.epochs=5 \
+	  outer.fit_warmup=10 policy.hidden=64 policy.layers=2 regression.epochs=5 imitation.epochs=0 \
 	  checkpoint_every=20 hydra.run.dir=runs/demo/train
 	$(VENV)/bin/cio-eval checkpoint=runs/demo/train/checkpoint.msgpack n_rollouts=8 n_reference=2 \
 	  reference_iterations=150 curve_checkpoints=3 training_tasks=false hydra.run.dir=runs/demo/eval

@@ -28,7 +28,7 @@ def _command(run_dir, *extra):
     exe = pathlib.Path(sys.executable).parent / "cio-train"
     return [str(exe), "experiment=swimmer", "n_trials=1", "n_branches=1", "horizon=6", "outer_iterations=24",
             "outer.warmup=8", "outer.fit_warmup=4", "policy.hidden=16", "policy.layers=2", "regression.epochs=2",
-            "regression.batch_size=4", "checkpoint_every=4", f"hydra.run.dir={run_dir}", *extra]
+            "regression.batch_size=4", "imitation.epochs=0", "checkpoint_every=4", f"hydra.run.dir={run_dir}", *extra]
 
 
 def _env():

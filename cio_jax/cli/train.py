@@ -4,8 +4,11 @@ Writes into the Hydra run dir:
     metrics.jsonl          one line per outer step (costs, train error, gains, time)
     checkpoint.msgpack     the latest TrainState (+ the resolved config); the final one at the end
     checkpoints/iter_XXXXXX.msgpack   every `checkpoint_every` steps (cio-eval's test-error curve)
-    train_summary.json     compile_s, train_s, iterations, final errors
+    train_summary.json     compile_s, train_s, iterations, final errors, `imitation` (its stages)
     training.png           training curves
+    imitation.jsonl        with `imitation.epochs` > 0, one line per stage of the last phase (the
+                           policy fitted to re-planning's executions: execution/imitation.py)
+    imitation_expert.npz   re-planning's executions of the training segments (a resumed run reads them)
 `resume=true` continues from <run dir>/checkpoint.msgpack; with the same seed the result is
 identical to an uninterrupted run (the noise of step k is drawn from fold_in(seed, k)).
 """
@@ -19,7 +22,7 @@ import time
 from omegaconf import DictConfig, OmegaConf
 
 from cio_jax.cli.common import hydra_entry, require, write_json
-from cio_jax.config.build import build_setup
+from cio_jax.config.build import build_setup, imitation_config
 from cio_jax.config.runtime import configure_jax
 
 
@@ -43,23 +46,83 @@ def _plot(rows, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
+def _imitate(setup, ecfg, state, config, seed: int, out_dir: pathlib.Path) -> tuple[object, list[dict]]:
+    """The last phase (`imitation.epochs` > 0): the policy fitted to re-planning's
+    executions of the training segments, then coupled DAgger rounds; one line per stage."""
+    import jax
+    import numpy as np
+
+    from cio_jax.evaluation import evaluate
+    from cio_jax.execution import imitation
+    from cio_jax.joint import regression
+
+    ch = setup.ch
+    t0 = time.perf_counter()
+    segments = imitation.Segments(setup, state, ecfg, config)
+    n = segments.own_cost.shape[0]
+    cache = out_dir / "imitation_expert.npz"
+    expert = None
+    if cache.is_file():
+        expert = imitation.Rollouts(**dict(np.load(cache)))
+        print(f"[cio-train] imitation: re-planning's executions from {cache}", flush=True)
+    else:
+        print(f"[cio-train] imitation: re-planning acts on the {n} training segments "
+              f"({config.iterations} LM iterations a control step; compiling)...", flush=True)
+        expert = segments.rollouts()
+        np.savez(cache, **expert._asdict())
+    walker = ch.spec.goal_space == "horizontal"
+    axes = 2 if walker else 3
+    goal = np.asarray(segments.params.cost.task.goal)[:, :axes]
+    rows = []
+    log = (out_dir / "imitation.jsonl").open("w")
+
+    def on_stage(stage: imitation.Stage):
+        roots = evaluate.root_positions(ch, stage.q)
+        final = np.linalg.norm(roots[:, -1, :axes] - goal, axis=1)
+        row = {"stage": stage.name, "within_0.2m": float(np.mean(final <= 0.2)),
+               "final_distance_median": float(np.median(final)),
+               "fall_rate": float(np.mean(roots[..., 2].min(axis=1) / ch.standing_height < 0.7)) if walker else None,
+               "labels_kept": stage.labels_kept, "samples": stage.n_samples,
+               "train_error": None if np.isnan(stage.train_error) else stage.train_error,
+               "elapsed_s": time.perf_counter() - t0}
+        rows.append(row)
+        log.write(json.dumps(row) + "\n")
+        log.flush()
+        falls = f", falls {row['fall_rate']:.2f}" if walker else ""
+        fitted = "" if row["train_error"] is None else f"; then fitted on {stage.n_samples} samples, " \
+            f"train err {stage.train_error:.4f}"
+        print(f"[cio-train] imitation, {stage.name}: {int(np.sum(final <= 0.2))}/{n} within 0.2 m of the goal "
+              f"(median {row['final_distance_median']:.3f} m){falls}{fitted}  {row['elapsed_s']:.0f} s", flush=True)
+
+    try:
+        pol = imitation.imitate(segments, state.policy, jax.random.fold_in(jax.random.PRNGKey(seed), 3),
+                                expert, on_stage)
+    finally:
+        log.close()
+    opt_state = regression.optimizer(setup.config.regression).init(pol.net)
+    return state._replace(policy=pol, opt_state=opt_state), rows
+
+
 def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     configure_jax(cfg.x64, cfg.get("compilation_cache"))
     import jax
 
     from cio_jax.joint import checkpoint, outer, training
 
-    setup, _ = build_setup(cfg)
+    setup, ecfg = build_setup(cfg)
+    imitation = imitation_config(cfg)
     ckpt_path = out_dir / f"checkpoint{checkpoint.SUFFIX}"
     metrics_path = out_dir / "metrics.jsonl"
     resolved = OmegaConf.to_container(cfg, resolve=True)
     resolved["policy_frame"] = setup.ch.spec.policy_frame  # the checkpoint's frame, whatever the default later
     resolved["start_pose"] = setup.ch.spec.start_pose  # and its start pose (cio-eval, cio-play rebuild it)
     train_s_before = 0.0
+    imitated = None  # the stages of the last phase, once it has run
     if cfg.resume and ckpt_path.is_file():
         template = outer.init_state(setup, jax.random.PRNGKey(0))
         state, meta = checkpoint.load(ckpt_path, template)
         train_s_before = float(meta.get("train_s", 0.0))
+        imitated = meta.get("imitation")
         done = int(state.iteration)
         rows = [json.loads(line) for line in metrics_path.read_text().splitlines()] if metrics_path.exists() else []
         rows = [r for r in rows if r["iteration"] <= done]
@@ -87,8 +150,9 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     log = metrics_path.open("a")
 
     def save(st, path):
-        checkpoint.save(path, st, {"config": resolved, "iteration": int(st.iteration),
-                                   "train_s": train_s_before + time.perf_counter() - t_start})
+        meta = {"config": resolved, "iteration": int(st.iteration),
+                "train_s": train_s_before + time.perf_counter() - t_start}
+        checkpoint.save(path, st, meta if imitated is None else {**meta, "imitation": imitated})
 
     def on_step(st, row):
         row["elapsed_s"] = train_s_before + time.perf_counter() - t_start
@@ -112,12 +176,20 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     finally:
         log.close()
     save(state, ckpt_path)
+    if imitation.epochs and imitated is None:
+        try:
+            state, imitated = _imitate(setup, ecfg, state, imitation, cfg.seed, out_dir)
+        except FloatingPointError as e:
+            raise SystemExit(f"[cio-train] stopped: {e}") from None
+        save(state, ckpt_path)
+    elif imitated is not None:
+        print("[cio-train] imitation: done before the resume (its policy is the checkpoint's)", flush=True)
     train_s = train_s_before + time.perf_counter() - t_start
     summary = {
         "character": setup.ch.name, "ablation": cfg.get("ablation_name", "full"), "seed": cfg.seed,
         "n_segments": n, "outer_iterations": cfg.outer_iterations, "compile_s": compile_s,
         "train_s": train_s, "total_s": compile_s + train_s, "checkpoint": str(ckpt_path),
-        "final": rows[-1] if rows else None,
+        "final": rows[-1] if rows else None, "imitation": imitated,
     }
     write_json(out_dir / "train_summary.json", summary)
     if rows:

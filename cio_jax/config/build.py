@@ -4,6 +4,7 @@
     build_weights(overrides)        CostWeights from a `weights:` mapping
     character_spec(cfg)             the CharacterSpec of `character`, with the spec fields the config overrides
     build_setup(cfg)                (outer.Setup, ExecConfig) of a training config
+    imitation_config(cfg)           the ImitationConfig of a training config (its last phase)
     load_run(checkpoint, execution) (config, setup, ExecConfig, TrainState, meta) of a saved run
 
 `cfg` is a training config as composed by Hydra (`cio_jax.config.schema.TrainSettings`
@@ -104,6 +105,17 @@ def build_setup(cfg):
     except (ValueError, TypeError, NotImplementedError) as e:
         raise ConfigError(str(e)) from None
     return setup, ecfg
+
+
+def imitation_config(cfg):
+    """The `imitation` section of a training config (defaults where a saved run has none)."""
+    from cio_jax.execution.imitation import ImitationConfig
+
+    section = OmegaConf.select(cfg, "imitation", default=None)
+    try:
+        return ImitationConfig(**({} if section is None else _plain(section))).validate()
+    except (ValueError, TypeError) as e:
+        raise ConfigError(str(e)) from None
 
 
 def load_run(checkpoint, execution: dict | None = None):

@@ -3,7 +3,7 @@
 This is the one place the CLI's defaults live. Sections that configure a library object
 are built from that object's own dataclass (`settings_of`): `weights` from
 `cio.costs.CostWeights`, `policy` from `PolicyConfig`, `regression` from
-`RegressionConfig`, `execution` from `ExecConfig`, `outer` from `OuterConfig` (less the
+`RegressionConfig`, `execution` from `ExecConfig`, `imitation` from `ImitationConfig`, `outer` from `OuterConfig` (less the
 fields set at the top level: horizon, continuation, policy, regression), so a default
 changed there changes here. Hydra needs mutable nodes and the library's dataclasses are
 frozen, hence the generated copies. Struct mode: an unknown key is an error.
@@ -25,6 +25,7 @@ from hydra.core.config_store import ConfigStore
 from cio_jax.cio.costs import CostWeights
 from cio_jax.config.runtime import CLI_CACHE
 from cio_jax.execution.execute import ExecConfig
+from cio_jax.execution.imitation import ImitationConfig
 from cio_jax.joint.policy import PolicyConfig
 from cio_jax.joint.regression import RegressionConfig
 from cio_jax.joint.state import OuterConfig
@@ -74,6 +75,7 @@ RegressionSettings = settings_of(RegressionConfig, name="RegressionSettings")
 ExecutionSettings = settings_of(ExecConfig, name="ExecutionSettings")
 ExecutionOverrides = overrides_of(ExecConfig, name="ExecutionOverrides")
 OuterSettings = settings_of(OuterConfig, exclude=OUTER_TOP_LEVEL, name="OuterSettings")
+ImitationSettings = settings_of(ImitationConfig, name="ImitationSettings")
 
 
 @dataclasses.dataclass
@@ -149,6 +151,8 @@ class TrainSettings:
     policy: PolicySettings = dataclasses.field(default_factory=PolicySettings)
     regression: RegressionSettings = dataclasses.field(default_factory=RegressionSettings)
     execution: ExecutionSettings = dataclasses.field(default_factory=ExecutionSettings)
+    # the last phase: the policy fitted to re-planning's executions (execution/imitation.py)
+    imitation: ImitationSettings = dataclasses.field(default_factory=ImitationSettings)
     experimental: ExperimentalSettings = dataclasses.field(default_factory=ExperimentalSettings)
     checkpoint_every: int = 25  # also keeps checkpoints/iter_XXXXXX.msgpack (cio-eval's test-error curve)
     log_every: int = 1

@@ -9,3 +9,7 @@ outer:
   warmup: 125
   order: simultaneous   # measured (runs/train_biped_v3): 3.9 s a step instead of 7.6-8.4 s
   gains_every: 5
+imitation:              # the last phase: the policy fitted to re-planning's executions (execution/imitation.py)
+  epochs: 1000          # 16 segments, benchmarks/dagger.py: cloning alone falls in 10 of 16 (7 at 3000 epochs);
+  iterations: 10        # one round of α = 1000-coupled labels at the clone's own states: 3 of 16
+  rounds: 1

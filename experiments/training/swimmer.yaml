@@ -7,3 +7,6 @@ n_branches: 3
 outer_iterations: 300
 outer:
   warmup: 150
+imitation:              # the last phase: the policy fitted to re-planning's executions (execution/imitation.py)
+  epochs: 3000          # 16 segments, benchmarks/dagger.py: 300 → 1200 → 3000 epochs = 8 → 12 → 15 of 16 goals
+  iterations: 20        # LM iterations of each control step's re-plan

@@ -1,0 +1,184 @@
+"""The policy fitted to re-planning: the last phase of `cio-train` (issue 27).
+
+The joint method leaves trajectories X̄ [N] of the training segments, and a network that
+does not reproduce them in closed loop: the linear feedback of its targets a + a_s ε does
+not hold the T = 1 execution, while re-planning at every control step does
+(docs/experiments.md §20, §24, §27). This phase turns re-planning into the policy's data:
+
+1. **re-planning acts** on every training segment (`mpc.mpc_rollout`: at control step t
+   the rest of the segment re-optimised from the executed state, `iterations` LM
+   iterations warm-started from the previous plan, its first action a*^t executed); the
+   executed states s^t and actions a*^t are the samples. A sample whose re-plan costs more
+   than `max_cost_ratio` × X̄'s own cost (+1) is dropped (a re-plan that blew up);
+2. **the fit**: a new network of the run's size, its normaliser from these samples, fitted
+   for `epochs` sweeps (Adam at `learning_rate`, the run's batch size), the run's sensor
+   noise σ_ε on the inputs and σ_γ in the hidden layers;
+3. **coupled DAgger rounds** (`rounds`): the policy acts, every state it reaches is
+   labelled by a re-plan carrying the coupling √α (a − π(s)) to the acting policy at every
+   step (α = `coupling`: the label is the best correction near the policy's own action;
+   uncoupled labels are corrections the network cannot reach, §27), and the network is
+   refitted (`epochs`) on all samples so far.
+
+Only the training segments' starts and goals are used (X̄'s starts, as cio-eval's
+`training_tasks`). Shapes: N segments, T steps, ds / da sizes of s / a; samples [M, ds/da].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cio_jax import solver
+from cio_jax.checks import at_least, non_negative, positive
+from cio_jax.execution import execute, mpc
+from cio_jax.joint import outer, regression, replanning
+from cio_jax.joint import policy as policy_lib
+
+
+@dataclasses.dataclass(frozen=True)
+class ImitationConfig:
+    epochs: int = 0  # sweeps of each fit; 0: no imitation phase (the joint method's policy as it is)
+    iterations: int = 20  # LM iterations of each re-plan (re-planning acting, and each label)
+    rounds: int = 0  # coupled DAgger rounds after the first fit
+    coupling: float = 1e3  # α of the labelling re-plans' √α (a − π(s)) (§27: 1e3 best of 0 … 1e3)
+    max_cost_ratio: float = 3.0  # a sample whose re-plan costs more than this × X̄'s (+1) is dropped
+    learning_rate: float = 1e-3  # Adam's step of the fits (the run's 1e-4 is per outer step)
+
+    def validate(self) -> ImitationConfig:
+        non_negative("imitation.epochs", self.epochs)
+        at_least("imitation.iterations", self.iterations, 1)
+        non_negative("imitation.rounds", self.rounds)
+        non_negative("imitation.coupling", self.coupling)
+        positive("imitation.max_cost_ratio", self.max_cost_ratio)
+        positive("imitation.learning_rate", self.learning_rate)
+        return self
+
+
+class Rollouts(NamedTuple):
+    """Executions of the N training segments with their re-plans' labels."""
+    q: np.ndarray  # [N, S, nq] executed poses
+    states: np.ndarray  # [N, T, ds] sensed states
+    labels: np.ndarray  # [N, T, da] re-planned first actions there
+    kept: np.ndarray  # [N, T] bool: the label is data (finite, re-plan cost within max_cost_ratio)
+
+
+class Segments:
+    """The training segments of a run's state (X̄, their parameters, X̄'s own re-planning
+    cost) and the compiled rollouts over them."""
+
+    def __init__(self, setup: outer.Setup, state: outer.TrainState, econfig: execute.ExecConfig,
+                 config: ImitationConfig):
+        cfg, ch = setup.config, setup.ch
+        self.setup, self.econfig, self.config = setup, econfig, config.validate()
+        self.pinned, _ = replanning.make_problem(ch, cfg.horizon, cfg.n_memory)
+        self.x = state.x
+        self.params = outer.task_params(setup, state, jax.random.PRNGKey(0), cfg.alpha)
+        self.own_cost = np.asarray(jax.jit(jax.vmap(
+            lambda xi, p: solver.cost(self.pinned, xi, replanning.pin_params(p, xi, 0)),
+            in_axes=(0, outer.PARAM_AXES)))(self.x, self.params))
+        self._expert = jax.jit(jax.vmap(self._one, in_axes=(0, outer.PARAM_AXES, None, None)),
+                               static_argnums=(2,))
+        self._alone = None
+
+    def _one(self, xi, p, pconfig, pol):
+        policy = None if pconfig is None else (pconfig, pol)
+        alpha = None if pconfig is None else jnp.asarray(self.config.coupling, xi.q.dtype)
+        return mpc.mpc_rollout(self.pinned, self.setup.ch, self.econfig, self.setup.weights, xi, p,
+                               self.config.iterations, policy=policy, alpha=alpha)
+
+    def rollouts(self, pconfig: policy_lib.PolicyConfig | None = None,
+                 pol: policy_lib.Policy | None = None) -> Rollouts:
+        """Re-planning acting (no policy), or the policy acting with coupled re-plans labelling."""
+        roll = self._expert(self.x, self.params, pconfig, pol)
+        labels, cost = np.asarray(roll.labels), np.asarray(roll.cost)
+        kept = np.isfinite(cost) & (cost <= self.config.max_cost_ratio * self.own_cost[:, None] + 1.0)
+        kept &= np.all(np.isfinite(labels), axis=-1)
+        return Rollouts(q=np.asarray(roll.q), states=np.asarray(roll.states), labels=labels, kept=kept)
+
+
+    def policy_executions(self, pconfig: policy_lib.PolicyConfig, pol: policy_lib.Policy) -> np.ndarray:
+        """The policy alone on every segment (T = 1 execution, no re-plans): poses [N, S, nq]."""
+        if self._alone is None:
+            def one(xi, p, pol):
+                start = execute.ExecState(q=xi.q[0], v_prev=p.ptask.v_prev, f_prev=p.ptask.f_prev, r=xi.r[0])
+                T = xi.q.shape[0] - 1
+                task = p.cost.task
+                return execute.rollout(self.setup.ch, pconfig, self.econfig, self.setup.weights, pol, start,
+                                       jnp.tile(task.goal, (T, 1)), jnp.full((T,), task.heading)).q
+            self._alone = jax.jit(jax.vmap(one, in_axes=(0, outer.PARAM_AXES, None)))
+        return np.asarray(self._alone(self.x, self.params, pol))
+
+
+def samples(roll: Rollouts) -> regression.Samples:
+    """The kept (s, a*) of some rollouts, flat [M, ds / da]."""
+    return regression.Samples(roll.states[roll.kept], roll.labels[roll.kept])
+
+
+def new_policy(pconfig: policy_lib.PolicyConfig, data: regression.Samples, key, dtype) -> policy_lib.Policy:
+    """A network of the run's size with its normaliser from `data`."""
+    inputs, targets = jnp.asarray(data.inputs, dtype), jnp.asarray(data.targets, dtype)
+    norm = policy_lib.normalizer(inputs, targets, pconfig.std_floor, dtype)
+    return policy_lib.init(pconfig, key, inputs.shape[1], targets.shape[1], norm=norm, dtype=dtype)
+
+
+def fit(setup: outer.Setup, config: ImitationConfig, pol: policy_lib.Policy, data: regression.Samples,
+        key) -> tuple[policy_lib.Policy, float]:
+    """`config.epochs` sweeps of Adam over `data`, σ_ε on the inputs (drawn once) and σ_γ in
+    the hidden layers: (the policy, its noiseless mean squared error on `data`)."""
+    cfg = setup.config
+    rconfig = dataclasses.replace(cfg.regression, epochs=config.epochs, learning_rate=config.learning_rate)
+    dtype = pol.norm.a_mean.dtype
+    inputs, targets = jnp.asarray(data.inputs, dtype), jnp.asarray(data.targets, dtype)
+    k_noise, k_pass = jax.random.split(key)
+    noisy = regression.Samples(inputs + cfg.sensor_noise * jax.random.normal(k_noise, inputs.shape, dtype), targets)
+    opt_state = regression.optimizer(rconfig).init(pol.net)
+    out = jax.jit(lambda p, o, s, k: regression.regression_pass(cfg.policy, rconfig, p, o, s, k, 1.0, 0.0))(
+        pol, opt_state, noisy, k_pass)
+    err = float(regression.error(cfg.policy, out.policy, regression.Samples(inputs, targets)))
+    return out.policy, err
+
+
+class Stage(NamedTuple):
+    """One stage's report: the executions it ran (re-planning's, the previous fit's policy
+    acting with labels, or the last fit's policy alone), the samples so far and the fit's
+    train error (NaN for the last, which fits nothing)."""
+    name: str
+    q: np.ndarray  # [N, S, nq] executed poses
+    labels_kept: int
+    n_samples: int
+    train_error: float
+
+
+def imitate(segments: Segments, policy: policy_lib.Policy, key, expert: Rollouts | None = None,
+            on_stage=None) -> policy_lib.Policy:
+    """The phase: re-planning's executions (`expert`, or run here), a new network fitted
+    to them, `rounds` coupled DAgger rounds, then the last fit's policy alone on the
+    segments. `policy` gives the dtype (and is replaced); `on_stage(Stage)` after each
+    stage (progress). Returns the last fit."""
+    setup, config = segments.setup, segments.config
+    pconfig, dtype = setup.config.policy, policy.norm.a_mean.dtype
+    roll = segments.rollouts() if expert is None else expert
+    data = samples(roll)
+    if data.inputs.shape[0] == 0:
+        raise FloatingPointError("imitation: every re-plan of the training segments blew up (no sample kept)")
+    k_init, key = jax.random.split(key)
+    pol = new_policy(pconfig, data, k_init, dtype)
+    for k in range(config.rounds + 1):
+        if k:
+            roll = segments.rollouts(pconfig, pol)  # the last fit acts; coupled re-plans label its states
+            new = samples(roll)
+            data = regression.Samples(np.concatenate([data.inputs, new.inputs]),
+                                      np.concatenate([data.targets, new.targets]))
+        key, k_fit = jax.random.split(key)
+        pol, err = fit(setup, config, pol, data, k_fit)
+        if on_stage is not None:
+            name = "re-planning acts" if k == 0 else f"DAgger round {k}: the policy acts, re-plans label"
+            on_stage(Stage(name, roll.q, int(roll.kept.sum()), int(data.inputs.shape[0]), err))
+    if on_stage is not None:
+        on_stage(Stage("the policy alone", segments.policy_executions(pconfig, pol), 0,
+                       int(data.inputs.shape[0]), float("nan")))
+    return pol

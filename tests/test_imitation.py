@@ -1,0 +1,71 @@
+"""cio-train's last phase (execution/imitation.py) on the tiny hopper: 2 segments, T = 10.
+
+Slow: the phase compiles a rollout of re-plans, its coupled twin and the policy's own
+rollout (minutes on 2 cores).
+
+  * The fit reproduces re-planning: a network fitted to re-planning's executions of the
+    training segments, acting alone in the same T = 1 execution, follows re-planning's
+    executed root path to `FOLLOW_TOL` (measured 0.3-1 cm; a hopper step at this speed is
+    ~3 cm), where a random network of the same size drifts more than `RANDOM_FACTOR` × as far.
+  * A coupled DAgger round adds its kept labels to the data, and the phase reports each
+    stage (fit, round, the policy alone).
+"""
+
+import jax
+import numpy as np
+import pytest
+
+from cio_jax.evaluation import evaluate
+from cio_jax.execution import execute, imitation
+from cio_jax.joint import outer, policy, regression, segments
+
+T = 10
+FOLLOW_TOL = 0.03  # m, median over the segments and steps of |root(policy) − root(re-planning)|
+RANDOM_FACTOR = 3.0
+
+
+@pytest.fixture(scope="module")
+def phase(hopper):
+    cfg = outer.OuterConfig(horizon=T, n_memory=1, policy=policy.PolicyConfig(hidden=32, layers=2),
+                            regression=regression.RegressionConfig(batch_size=8))
+    setup = outer.make_setup(hopper, cfg, segments.make_segments(hopper, jax.random.PRNGKey(0), 2, 0, T, 0.3))
+    state = outer.init_state(setup, jax.random.PRNGKey(1))
+    config = imitation.ImitationConfig(epochs=600, iterations=10, rounds=1, max_cost_ratio=1e6)
+    segs = imitation.Segments(setup, state, execute.ExecConfig(), config)
+    stages = []
+    pol = imitation.imitate(segs, state.policy, jax.random.PRNGKey(2), on_stage=stages.append)
+    return hopper, segs, state, pol, stages
+
+
+def _root_gap(ch, q, ref):
+    return np.median(np.linalg.norm(evaluate.root_positions(ch, q)[..., :2]
+                                    - evaluate.root_positions(ch, ref)[..., :2], axis=-1))
+
+
+@pytest.mark.slow  # ~4 min of compile on 2 cores
+def test_the_fitted_policy_follows_replanning(phase):
+    ch, segs, state, pol, stages = phase
+    expert_q = stages[0].q
+    assert stages[0].labels_kept == 2 * T  # every re-plan of these easy segments is data
+    fitted = _root_gap(ch, segs.policy_executions(segs.setup.config.policy, pol), expert_q)
+    fresh = imitation.new_policy(segs.setup.config.policy, imitation.samples(segs.rollouts()),
+                                 jax.random.PRNGKey(3), state.policy.norm.a_mean.dtype)
+    untrained = _root_gap(ch, segs.policy_executions(segs.setup.config.policy, fresh), expert_q)
+    assert fitted <= FOLLOW_TOL, (fitted, untrained)
+    assert untrained >= RANDOM_FACTOR * fitted, (fitted, untrained)
+
+
+@pytest.mark.slow
+def test_a_dagger_round_adds_its_labels(phase):
+    _, _, _, _, stages = phase
+    assert [s.name.split(":")[0] for s in stages] == ["re-planning acts", "DAgger round 1", "the policy alone"]
+    assert stages[1].n_samples == stages[0].n_samples + stages[1].labels_kept
+    assert stages[1].labels_kept > 0 and np.isfinite(stages[1].train_error)
+    assert np.isnan(stages[2].train_error)
+
+
+def test_bad_settings_are_named():
+    with pytest.raises(ValueError, match="imitation.iterations"):
+        imitation.ImitationConfig(epochs=10, iterations=0).validate()
+    with pytest.raises(ValueError, match="imitation.max_cost_ratio"):
+        imitation.ImitationConfig(max_cost_ratio=0.0).validate()

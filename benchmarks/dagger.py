@@ -82,9 +82,8 @@ def main():
 
     from cio_jax import solver
     from cio_jax.evaluation import evaluate
-    from cio_jax.execution import mpc
+    from cio_jax.execution import imitation, mpc
     from cio_jax.joint import coupling, outer, regression, replanning
-    from cio_jax.joint import policy as policy_lib
 
     ch, cfg = setup.ch, setup.config
     T, n_mem = cfg.horizon, cfg.n_memory
@@ -143,15 +142,11 @@ def main():
         return _policy_rollouts(pconfig, pol, jnp.asarray(iterations, jnp.int32),
                                 jnp.asarray(0.0 if alpha is None else alpha, x.q.dtype), coupled)
 
+    fit_config = imitation.ImitationConfig(epochs=args.epochs, learning_rate=rconfig.learning_rate)
+
     def fit(pconfig, pol, inputs, targets, key):
-        opt_state = regression.optimizer(rconfig).init(pol.net)
-        k_noise, k_pass = jax.random.split(key)
-        eps = noise * jax.random.normal(k_noise, inputs.shape, inputs.dtype)
-        samples = regression.Samples(inputs + eps, targets)
-        out = jax.jit(lambda p, o, s, k: regression.regression_pass(pconfig, rconfig, p, o, s, k, 1.0, 0.0))(
-            pol, opt_state, samples, k_pass)
-        err = float(regression.error(pconfig, out.policy, regression.Samples(inputs, targets)))
-        return out.policy, err
+        return imitation.fit(dataclasses.replace(setup, config=dataclasses.replace(cfg, policy=pconfig)), fit_config,
+                             pol, regression.Samples(inputs, targets), key, noise=noise)
 
     def labelled(roll):
         ratio = np.asarray(roll.cost) / np.asarray(own_cost)[:, None]
@@ -196,9 +191,8 @@ def main():
                                        "seconds": time.perf_counter() - t0})
     if args.fresh:
         pconfig = dataclasses.replace(cfg.policy, hidden=args.fresh[0], layers=args.fresh[1])
-        norm = policy_lib.normalizer(jnp.asarray(inputs), jnp.asarray(targets), pconfig.std_floor)
         key, sub = jax.random.split(key)
-        pol = policy_lib.init(pconfig, sub, inputs.shape[1], targets.shape[1], norm=norm)
+        pol = imitation.new_policy(pconfig, regression.Samples(inputs, targets), sub, pol.norm.a_mean.dtype)
     key, sub = jax.random.split(key)
     t0 = time.perf_counter()
     bc_pol, bc_err = fit(pconfig, pol, jnp.asarray(inputs), jnp.asarray(targets), sub)

@@ -9,7 +9,8 @@ from hydra import compose, initialize_config_module
 
 from cio_jax.cio.costs import CostWeights
 from cio_jax.config import schema
-from cio_jax.config.build import ConfigError, build_setup
+from cio_jax.config.build import ConfigError, build_setup, imitation_config
+from cio_jax.execution.imitation import ImitationConfig
 from cio_jax.joint.state import OuterConfig
 
 schema.register()
@@ -61,6 +62,20 @@ def test_bad_values_are_named(override, message):
     with pytest.raises(ConfigError) as err:
         build_setup(cfg)
     assert message in str(err.value)
+
+
+def test_the_imitation_phase_per_character():
+    """On for every character (the swimmer's and the biped's training configs, which the
+    others inherit), off by the library's default."""
+    assert imitation_config(_cfg("experiment=swimmer")).epochs == 3000
+    assert imitation_config(_cfg("experiment=bird")).epochs == 3000
+    assert imitation_config(_cfg("experiment=dog")).rounds == 1
+    assert ImitationConfig.epochs == 0 and imitation_config(_cfg("experiment=swimmer", "imitation.epochs=0")).epochs == 0
+    assert imitation_config({"seed": 0}) == ImitationConfig()  # a saved run from before the phase
+    for override, message in (("imitation.iterations=0", "imitation.iterations: must be an integer >= 1"),
+                              ("imitation.max_cost_ratio=0", "imitation.max_cost_ratio")):
+        with pytest.raises(ConfigError, match=message):
+            imitation_config(_cfg("experiment=swimmer", override))
 
 
 def test_unknown_and_mistyped_keys_are_refused_by_the_schema():

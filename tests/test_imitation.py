@@ -5,8 +5,8 @@ rollout (minutes on 2 cores).
 
   * The fit reproduces re-planning: a network fitted to re-planning's executions of the
     training segments, acting alone in the same T = 1 execution, follows re-planning's
-    executed root path to `FOLLOW_TOL` (measured 0.3-1 cm; a hopper step at this speed is
-    ~3 cm), where a random network of the same size drifts more than `RANDOM_FACTOR` × as far.
+    executed root path to `FOLLOW_TOL` (median gap measured 3.1 mm), where a random
+    network of the same size drifts `RANDOM_FACTOR` × as far or more (measured 26.6 mm: 8.5×).
   * A coupled DAgger round adds its kept labels to the data, and the phase reports each
     stage (fit, round, the policy alone).
 """
@@ -20,7 +20,7 @@ from cio_jax.execution import execute, imitation
 from cio_jax.joint import outer, policy, regression, segments
 
 T = 10
-FOLLOW_TOL = 0.03  # m, median over the segments and steps of |root(policy) − root(re-planning)|
+FOLLOW_TOL = 0.01  # m, median over segments and steps of |root(policy) − root(re-planning)|: 3× measured
 RANDOM_FACTOR = 3.0
 
 
@@ -42,7 +42,7 @@ def _root_gap(ch, q, ref):
                                     - evaluate.root_positions(ch, ref)[..., :2], axis=-1))
 
 
-@pytest.mark.slow  # ~4 min of compile on 2 cores
+@pytest.mark.slow  # both tests: 5 min cold on 2 cores, mostly compiling
 def test_the_fitted_policy_follows_replanning(phase):
     ch, segs, state, pol, stages = phase
     expert_q = stages[0].q
@@ -63,9 +63,3 @@ def test_a_dagger_round_adds_its_labels(phase):
     assert stages[1].labels_kept > 0 and np.isfinite(stages[1].train_error)
     assert np.isnan(stages[2].train_error)
 
-
-def test_bad_settings_are_named():
-    with pytest.raises(ValueError, match="imitation.iterations"):
-        imitation.ImitationConfig(epochs=10, iterations=0).validate()
-    with pytest.raises(ValueError, match="imitation.max_cost_ratio"):
-        imitation.ImitationConfig(max_cost_ratio=0.0).validate()

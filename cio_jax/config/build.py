@@ -111,6 +111,7 @@ def imitation_config(cfg):
     """The `imitation` section of a training config (defaults where a saved run has none)."""
     from cio_jax.execution.imitation import ImitationConfig
 
+    cfg = cfg if isinstance(cfg, DictConfig) else OmegaConf.create(cfg)
     section = OmegaConf.select(cfg, "imitation", default=None)
     try:
         return ImitationConfig(**({} if section is None else _plain(section))).validate()

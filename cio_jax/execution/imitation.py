@@ -126,15 +126,17 @@ def new_policy(pconfig: policy_lib.PolicyConfig, data: regression.Samples, key, 
 
 
 def fit(setup: outer.Setup, config: ImitationConfig, pol: policy_lib.Policy, data: regression.Samples,
-        key) -> tuple[policy_lib.Policy, float]:
-    """`config.epochs` sweeps of Adam over `data`, σ_ε on the inputs (drawn once) and σ_γ in
-    the hidden layers: (the policy, its noiseless mean squared error on `data`)."""
+        key, noise: float | None = None) -> tuple[policy_lib.Policy, float]:
+    """`config.epochs` sweeps of Adam over `data`, σ_ε (`noise`, default the run's) on the
+    inputs (drawn once) and σ_γ in the hidden layers: (the policy, its noiseless mean
+    squared error on `data`)."""
     cfg = setup.config
+    noise = cfg.sensor_noise if noise is None else noise
     rconfig = dataclasses.replace(cfg.regression, epochs=config.epochs, learning_rate=config.learning_rate)
     dtype = pol.norm.a_mean.dtype
     inputs, targets = jnp.asarray(data.inputs, dtype), jnp.asarray(data.targets, dtype)
     k_noise, k_pass = jax.random.split(key)
-    noisy = regression.Samples(inputs + cfg.sensor_noise * jax.random.normal(k_noise, inputs.shape, dtype), targets)
+    noisy = regression.Samples(inputs + noise * jax.random.normal(k_noise, inputs.shape, dtype), targets)
     opt_state = regression.optimizer(rconfig).init(pol.net)
     out = jax.jit(lambda p, o, s, k: regression.regression_pass(cfg.policy, rconfig, p, o, s, k, 1.0, 0.0))(
         pol, opt_state, noisy, k_pass)

@@ -119,8 +119,8 @@ def samples(roll: Rollouts) -> regression.Samples:
 
 
 def new_policy(pconfig: policy_lib.PolicyConfig, data: regression.Samples, key, dtype) -> policy_lib.Policy:
-    """A network of the run's size with its normaliser from `data`."""
-    inputs, targets = jnp.asarray(data.inputs, dtype), jnp.asarray(data.targets, dtype)
+    """A network of the run's size (parameters in `dtype`) with its normaliser from `data`."""
+    inputs, targets = jnp.asarray(data.inputs), jnp.asarray(data.targets)
     norm = policy_lib.normalizer(inputs, targets, pconfig.std_floor, dtype)
     return policy_lib.init(pconfig, key, inputs.shape[1], targets.shape[1], norm=norm, dtype=dtype)
 
@@ -129,14 +129,14 @@ def fit(setup: outer.Setup, config: ImitationConfig, pol: policy_lib.Policy, dat
         key, noise: float | None = None) -> tuple[policy_lib.Policy, float]:
     """`config.epochs` sweeps of Adam over `data`, σ_ε (`noise`, default the run's) on the
     inputs (drawn once) and σ_γ in the hidden layers: (the policy, its noiseless mean
-    squared error on `data`)."""
+    squared error on `data`). The samples keep their own precision (float64 from the
+    optimiser, as in the outer step's regression), whatever the network's."""
     cfg = setup.config
     noise = cfg.sensor_noise if noise is None else noise
     rconfig = dataclasses.replace(cfg.regression, epochs=config.epochs, learning_rate=config.learning_rate)
-    dtype = pol.norm.a_mean.dtype
-    inputs, targets = jnp.asarray(data.inputs, dtype), jnp.asarray(data.targets, dtype)
+    inputs, targets = jnp.asarray(data.inputs), jnp.asarray(data.targets)
     k_noise, k_pass = jax.random.split(key)
-    noisy = regression.Samples(inputs + noise * jax.random.normal(k_noise, inputs.shape, dtype), targets)
+    noisy = regression.Samples(inputs + noise * jax.random.normal(k_noise, inputs.shape, inputs.dtype), targets)
     opt_state = regression.optimizer(rconfig).init(pol.net)
     out = jax.jit(lambda p, o, s, k: regression.regression_pass(cfg.policy, rconfig, p, o, s, k, 1.0, 0.0))(
         pol, opt_state, noisy, k_pass)

@@ -69,7 +69,7 @@ def test_the_imitation_phase_per_character():
     others inherit), off by the library's default."""
     assert imitation_config(_cfg("experiment=swimmer")).epochs == 3000
     assert imitation_config(_cfg("experiment=bird")).epochs == 3000
-    assert imitation_config(_cfg("experiment=dog")).rounds == 1
+    assert imitation_config(_cfg("experiment=dog")).rounds == 3
     assert ImitationConfig.epochs == 0 and imitation_config(_cfg("experiment=swimmer", "imitation.epochs=0")).epochs == 0
     assert imitation_config({"seed": 0}) == ImitationConfig()  # a saved run from before the phase
     for override, message in (("imitation.iterations=0", "imitation.iterations: must be an integer >= 1"),

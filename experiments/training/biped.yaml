@@ -10,6 +10,6 @@ outer:
   order: simultaneous   # measured (runs/train_biped_v3): 3.9 s a step instead of 7.6-8.4 s
   gains_every: 5
 imitation:              # the last phase: the policy fitted to re-planning's executions (execution/imitation.py)
-  epochs: 1000          # 16 segments, benchmarks/dagger.py: cloning alone falls in 10 of 16 (7 at 3000 epochs);
-  iterations: 10        # one round of α = 1000-coupled labels at the clone's own states: 3 of 16
-  rounds: 1
+  epochs: 1000          # experiments §29, at these defaults: the clone falls in 5-6 of 16 training segments;
+  iterations: 10        # rounds of α = 1000-coupled labels at the policy's own states: 2-3, 1, 2 of 16 falls,
+  rounds: 3             # 3-5, 7, 9 of 16 within 0.2 m of the goal (each round ~6 min; the phase ~25 min)

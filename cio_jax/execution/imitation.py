@@ -82,7 +82,8 @@ class Segments:
             in_axes=(0, outer.PARAM_AXES)))(self.x, self.params))
         self._expert = jax.jit(jax.vmap(self._one, in_axes=(0, outer.PARAM_AXES, None, None)),
                                static_argnums=(2,))
-        self._alone = None
+        self._alone = jax.jit(jax.vmap(self._alone_one, in_axes=(0, outer.PARAM_AXES, None, None)),
+                              static_argnums=(2,))
 
     def _one(self, xi, p, pconfig, pol):
         policy = None if pconfig is None else (pconfig, pol)
@@ -99,18 +100,15 @@ class Segments:
         kept &= np.all(np.isfinite(labels), axis=-1)
         return Rollouts(q=np.asarray(roll.q), states=np.asarray(roll.states), labels=labels, kept=kept)
 
+    def _alone_one(self, xi, p, pconfig, pol):
+        start = execute.ExecState(q=xi.q[0], v_prev=p.ptask.v_prev, f_prev=p.ptask.f_prev, r=xi.r[0])
+        T, task = xi.q.shape[0] - 1, p.cost.task
+        return execute.rollout(self.setup.ch, pconfig, self.econfig, self.setup.weights, pol, start,
+                               jnp.tile(task.goal, (T, 1)), jnp.full((T,), task.heading)).q
 
     def policy_executions(self, pconfig: policy_lib.PolicyConfig, pol: policy_lib.Policy) -> np.ndarray:
         """The policy alone on every segment (T = 1 execution, no re-plans): poses [N, S, nq]."""
-        if self._alone is None:
-            def one(xi, p, pol):
-                start = execute.ExecState(q=xi.q[0], v_prev=p.ptask.v_prev, f_prev=p.ptask.f_prev, r=xi.r[0])
-                T = xi.q.shape[0] - 1
-                task = p.cost.task
-                return execute.rollout(self.setup.ch, pconfig, self.econfig, self.setup.weights, pol, start,
-                                       jnp.tile(task.goal, (T, 1)), jnp.full((T,), task.heading)).q
-            self._alone = jax.jit(jax.vmap(one, in_axes=(0, outer.PARAM_AXES, None)))
-        return np.asarray(self._alone(self.x, self.params, pol))
+        return np.asarray(self._alone(self.x, self.params, pconfig, pol))
 
 
 def samples(roll: Rollouts) -> regression.Samples:

@@ -97,8 +97,9 @@ class Segments:
         roll = self._expert(self.x, self.params, pconfig, pol)
         labels, cost = np.asarray(roll.labels), np.asarray(roll.cost)
         kept = np.isfinite(cost) & (cost <= self.config.max_cost_ratio * self.own_cost[:, None] + 1.0)
-        kept &= np.all(np.isfinite(labels), axis=-1)
-        return Rollouts(q=np.asarray(roll.q), states=np.asarray(roll.states), labels=labels, kept=kept)
+        states = np.asarray(roll.states)
+        kept &= np.all(np.isfinite(labels), axis=-1) & np.all(np.isfinite(states), axis=-1)
+        return Rollouts(q=np.asarray(roll.q), states=states, labels=labels, kept=kept)
 
     def _alone_one(self, xi, p, pconfig, pol):
         start = execute.ExecState(q=xi.q[0], v_prev=p.ptask.v_prev, f_prev=p.ptask.f_prev, r=xi.r[0])
@@ -175,8 +176,10 @@ def imitate(segments: Segments, policy: policy_lib.Policy, key, expert: Rollouts
                                       np.concatenate([data.targets, new.targets]))
         key, k_fit = jax.random.split(key)
         pol, err = fit(setup, config, pol, data, k_fit)
+        name = "re-planning acts" if k == 0 else f"DAgger round {k}: the policy acts, re-plans label"
+        if not np.isfinite(err):
+            raise FloatingPointError(f"imitation: the fit after '{name}' gave a non-finite train error ({err})")
         if on_stage is not None:
-            name = "re-planning acts" if k == 0 else f"DAgger round {k}: the policy acts, re-plans label"
             on_stage(Stage(name, roll.q, int(roll.kept.sum()), int(data.inputs.shape[0]), err))
     if on_stage is not None:
         on_stage(Stage("the policy alone", segments.policy_executions(pconfig, pol), 0,

@@ -61,7 +61,6 @@ def _imitate(setup, ecfg, state, config, seed: int, out_dir: pathlib.Path) -> tu
     segments = imitation.Segments(setup, state, ecfg, config)
     n = segments.own_cost.shape[0]
     cache = out_dir / "imitation_expert.npz"
-    expert = None
     if cache.is_file():
         expert = imitation.Rollouts(**dict(np.load(cache)))
         print(f"[cio-train] imitation: re-planning's executions from {cache}", flush=True)

@@ -124,6 +124,10 @@ def new_policy(pconfig: policy_lib.PolicyConfig, data: regression.Samples, key, 
     return policy_lib.init(pconfig, key, inputs.shape[1], targets.shape[1], norm=norm, dtype=dtype)
 
 
+# one trace per (network, regression) config and data shape, not one per fit
+_regression_pass = jax.jit(regression.regression_pass, static_argnums=(0, 1))
+
+
 def fit(setup: outer.Setup, config: ImitationConfig, pol: policy_lib.Policy, data: regression.Samples,
         key, noise: float | None = None) -> tuple[policy_lib.Policy, float]:
     """`config.epochs` sweeps of Adam over `data`, σ_ε (`noise`, default the run's) on the
@@ -137,8 +141,7 @@ def fit(setup: outer.Setup, config: ImitationConfig, pol: policy_lib.Policy, dat
     k_noise, k_pass = jax.random.split(key)
     noisy = regression.Samples(inputs + noise * jax.random.normal(k_noise, inputs.shape, inputs.dtype), targets)
     opt_state = regression.optimizer(rconfig).init(pol.net)
-    out = jax.jit(lambda p, o, s, k: regression.regression_pass(cfg.policy, rconfig, p, o, s, k, 1.0, 0.0))(
-        pol, opt_state, noisy, k_pass)
+    out = _regression_pass(cfg.policy, rconfig, pol, opt_state, noisy, k_pass, 1.0, 0.0)
     err = float(regression.error(cfg.policy, out.policy, regression.Samples(inputs, targets)))
     return out.policy, err
 

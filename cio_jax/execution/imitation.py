@@ -129,15 +129,14 @@ _regression_pass = jax.jit(regression.regression_pass, static_argnums=(0, 1))
 
 
 def fit(setup: outer.Setup, config: ImitationConfig, pol: policy_lib.Policy, data: regression.Samples,
-        key, noise: float | None = None, decay: bool = False) -> tuple[policy_lib.Policy, float]:
+        key, noise: float | None = None) -> tuple[policy_lib.Policy, float]:
     """`config.epochs` sweeps of Adam over `data`, σ_ε (`noise`, default the run's) on the
     inputs (drawn once) and σ_γ in the hidden layers: (the policy, its noiseless mean
     squared error on `data`). The samples keep their own precision (float64 from the
     optimiser, as in the outer step's regression), whatever the network's."""
     cfg = setup.config
     noise = cfg.sensor_noise if noise is None else noise
-    rconfig = dataclasses.replace(cfg.regression, epochs=config.epochs, learning_rate=config.learning_rate,
-                                  decay=decay)
+    rconfig = dataclasses.replace(cfg.regression, epochs=config.epochs, learning_rate=config.learning_rate)
     inputs, targets = jnp.asarray(data.inputs), jnp.asarray(data.targets)
     k_noise, k_pass = jax.random.split(key)
     noisy = regression.Samples(inputs + noise * jax.random.normal(k_noise, inputs.shape, inputs.dtype), targets)

@@ -33,7 +33,6 @@ class RegressionConfig:
     learning_rate: float = 1e-4  # 1e-3 jitters a 3×250 net: one pass raised the error (README)
     batch_size: int = 64
     epochs: int = 20  # sweeps over all samples per outer step (noise ε frozen across them)
-    decay: bool = False  # the step decays to 0 over the pass (cosine): the imitation phase's long fits
 
     def validate(self) -> RegressionConfig:
         positive("regression.learning_rate", self.learning_rate)
@@ -98,20 +97,15 @@ def regression_pass(pconfig: policy_lib.PolicyConfig, rconfig: RegressionConfig,
     dtype = pol.norm.a_mean.dtype
     grad_fn = jax.value_and_grad(loss, argnums=1)
 
-    n_steps = rconfig.epochs * n_batches
-
     def step(carry, inputs):
         net, state = carry
-        idx, k, i = inputs
+        idx, k = inputs
         mb = jax.tree.map(lambda a: a[idx], samples)
         gamma = policy_lib.sample_hidden_noise(pconfig, k, (batch,), dtype)
         value, grads = grad_fn(pconfig, net, pol.norm, mb, gamma, alpha, eta, anchor)
         updates, state = opt.update(grads, state, net)
-        if rconfig.decay:  # Adam's step × ½(1 + cos(π i / steps)): the last steps settle instead of jittering
-            scale = 0.5 * (1.0 + jnp.cos(jnp.pi * i / n_steps))
-            updates = jax.tree.map(lambda u: (scale * u).astype(u.dtype), updates)
         return (optax.apply_updates(net, updates), state), value
 
     keys = jax.random.split(k_noise, rconfig.epochs * n_batches)
-    (net, opt_state), values = jax.lax.scan(step, (pol.net, opt_state), (perm, keys, jnp.arange(n_steps)))
+    (net, opt_state), values = jax.lax.scan(step, (pol.net, opt_state), (perm, keys))
     return PassResult(policy_lib.Policy(net=net, norm=pol.norm), opt_state, jnp.mean(values))

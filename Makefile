@@ -50,13 +50,14 @@ demo-optimize: install
 demo-swimmer: install
 	$(VENV)/bin/cio-optimize experiment=swimmer n_tasks=4 hydra.run.dir=runs/demo-swimmer
 
-# two pytest workers, one per core, each test file on one worker (its module fixtures compile once)
+# two pytest workers, one per core, each test file on one worker (its module fixtures compile once),
+# the longest files first (tests/conftest.py: COLD_SECONDS)
 PYTEST_WORKERS ?= 2
 test: install
-	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile
+	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 test-slow: install
-	$(PY) -m pytest -q -m slow -n $(PYTEST_WORKERS) --dist loadfile
+	$(PY) -m pytest -q -m slow -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 lint: install
 	$(VENV)/bin/ruff check .

@@ -57,3 +57,19 @@ def swimmer():
 @pytest.fixture(scope="session")
 def hopper():
     return load_character(HOPPER)
+
+
+# Cold seconds per file (pytest --durations=0, empty compilation cache, two workers; docs/experiments.md
+# §30). `make test` hands files to its two workers in this order, the longest first
+# (--no-loadscope-reorder), so that neither finishes with a long file still to run.
+COLD_SECONDS = {
+    "test_gains.py": 172, "test_outer.py": 133, "test_replanning.py": 97, "test_solver.py": 58,
+    "test_play.py": 55, "test_execute.py": 40, "test_mjx_execution.py": 33, "test_banded.py": 30,
+    "test_rnea_derivatives.py": 29, "test_physics.py": 28, "test_policy.py": 23, "test_evaluate.py": 21,
+    "test_cast.py": 21, "test_regression.py": 18, "test_checkpoint.py": 17, "test_rigid_body.py": 17,
+    "test_hard_physics.py": 17,
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    items.sort(key=lambda item: -COLD_SECONDS.get(item.path.name, 0))  # stable: a file keeps its order

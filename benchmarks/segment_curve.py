@@ -64,6 +64,38 @@ def _step_times(train_dir: pathlib.Path) -> dict:
             "joint_step_s_median": median([r["step_s"] for r in rows if r["alpha"] > 0.0])}
 
 
+def run_row(experiment: str, k: int, overrides: list[str], train_dir: pathlib.Path, eval_dir: pathlib.Path,
+            train_log: pathlib.Path | None = None, eval_log: pathlib.Path | None = None) -> dict:
+    """One point of the curve from a finished run (its train_summary.json) and its cio-eval
+    (eval.json); wall times and memory from the `/usr/bin/time -v` logs where given. The
+    train error is the imitation phase's last fit where the run had one."""
+    train_walls, rss_train = _resources(train_log) if train_log else ([], float("nan"))
+    eval_walls, _ = _resources(eval_log) if eval_log else ([], float("nan"))
+    summary = json.loads((train_dir / "train_summary.json").read_text())
+    ev = json.loads((eval_dir / "eval.json").read_text())
+    tt = ev.get("training_tasks") or {}
+    fits = [r["train_error"] for r in summary.get("imitation") or [] if r.get("train_error") is not None]
+    return {
+        "experiment": experiment, "n_trials": k, "n_segments": summary["n_segments"],
+        "overrides": overrides, "outer_iterations": summary["outer_iterations"],
+        "compile_s": summary["compile_s"], "train_s": summary["train_s"], "total_s": summary["total_s"],
+        "train_wall_s": sum(train_walls), "train_processes": len(train_walls),
+        "eval_wall_s": eval_walls[-1] if eval_walls else float("nan"),
+        "train_peak_rss_gib": rss_train,
+        "train_error": fits[-1] if fits else summary["final"].get("train_error"),
+        "success_rate": ev["success_rate"], "fall_rate": ev["fall_rate"],
+        "joint_position_error": ev["joint_position_error"],
+        "joint_position_error_hold_still": ev.get("joint_position_error_hold_still"),
+        "final_goal_distance_median": ev["final_goal_distance"]["median"],
+        "first_goal_distance_at_switch_median": ev["first_goal"]["distance_at_switch_median"],
+        "first_goal_reached_rate": ev["first_goal"]["reached_rate"],
+        "root_force_ratio": ev["root_force_ratio"], "step_ms": ev["step_ms"],
+        "training_tasks_policy_success_rate": tt.get("policy_success_rate"),
+        "training_tasks_policy_final_distance_median": tt.get("policy_final_distance_median"),
+        **_step_times(train_dir),
+    }
+
+
 def point(args, k: int) -> dict:
     run = pathlib.Path(args.out) / f"trials_{k:04d}"
     train_dir, eval_dir = run / "train", run / "eval"
@@ -79,40 +111,19 @@ def point(args, k: int) -> dict:
     print(f"[curve] evaluating n_trials={k} -> {eval_dir}", flush=True)
     _run([str(BIN / "cio-eval"), f"checkpoint={train_dir / 'checkpoint.msgpack'}", "seed=1",
           f"n_rollouts={args.rollouts}", f"hydra.run.dir={eval_dir}"], run / "eval.log")
-    train_walls, rss_train = _resources(run / "train.log")
-    eval_walls, _ = _resources(run / "eval.log")
-    summary = json.loads((train_dir / "train_summary.json").read_text())
-    ev = json.loads((eval_dir / "eval.json").read_text())
-    tt = ev.get("training_tasks") or {}
-    row = {
-        "experiment": args.experiment, "n_trials": k, "n_segments": summary["n_segments"],
-        "overrides": args.set, "outer_iterations": summary["outer_iterations"],
-        "compile_s": summary["compile_s"], "train_s": summary["train_s"], "total_s": summary["total_s"],
-        "train_wall_s": sum(train_walls), "train_processes": len(train_walls), "eval_wall_s": eval_walls[-1],
-        "train_peak_rss_gib": rss_train,
-        "train_error": summary["final"].get("train_error"),
-        "success_rate": ev["success_rate"], "fall_rate": ev["fall_rate"],
-        "joint_position_error": ev["joint_position_error"],
-        "joint_position_error_hold_still": ev.get("joint_position_error_hold_still"),
-        "final_goal_distance_median": ev["final_goal_distance"]["median"],
-        "first_goal_distance_at_switch_median": ev["first_goal"]["distance_at_switch_median"],
-        "first_goal_reached_rate": ev["first_goal"]["reached_rate"],
-        "root_force_ratio": ev["root_force_ratio"], "step_ms": ev["step_ms"],
-        "training_tasks_policy_success_rate": tt.get("policy_success_rate"),
-        "training_tasks_policy_final_distance_median": tt.get("policy_final_distance_median"),
-        **_step_times(train_dir),
-    }
+    row = run_row(args.experiment, k, args.set, train_dir, eval_dir, run / "train.log", run / "eval.log")
     row_path.write_text(json.dumps(row, indent=1))
     return row
 
 
-def plot(rows: list[dict], path: pathlib.Path, title: str) -> None:
+def plot(rows: list[dict], path: pathlib.Path, title: str, x: str = "n_segments") -> None:
+    """Against N (`x="n_segments"`) or the trials from rest (`x="n_trials"`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    n = [r["n_segments"] for r in rows]
+    n = [r[x] for r in rows]
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.4))
     ax[0].plot(n, [r["success_rate"] for r in rows], "o-", label="held-out success (≤ 0.2 m)")
     ax[0].plot(n, [r["first_goal_reached_rate"] for r in rows], "s--", label="held-out first goal reached")
@@ -137,7 +148,7 @@ def plot(rows: list[dict], path: pathlib.Path, title: str) -> None:
     for a in ax:
         a.set_xscale("log", base=2)
         a.set_xticks(n, [str(v) for v in n])
-        a.set_xlabel("training segments N")
+        a.set_xlabel("training segments N" if x == "n_segments" else "trials from rest")
         a.legend(fontsize=7)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
@@ -147,7 +158,7 @@ def plot(rows: list[dict], path: pathlib.Path, title: str) -> None:
 
 def table(rows: list[dict]) -> str:
     """The curve as a markdown table (docs/experiments.md §17)."""
-    head = ("| segments (trials × 4) | held-out success | fall rate | final distance, median (m) | first goal at "
+    head = ("| segments (trials) | held-out success | fall rate | final distance, median (m) | first goal at "
             "the jump (m) | joint pos. error (rad) | training tasks: policy success / final distance (m) | "
             "train error | compile + training (s) | step: plain CIO / joint (s, median) | peak memory (GiB) |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
@@ -171,10 +182,28 @@ def main() -> None:
     ap.add_argument("--set", nargs="*", default=[], help="cio-train overrides shared by every point")
     ap.add_argument("--rollouts", type=int, default=50)
     ap.add_argument("--out", default=None, help="default: runs/curve_<experiment>")
+    ap.add_argument("--runs", nargs="*", default=None,
+                    help="finished cio-train run folders, each with its cio-eval in eval/: tabulate and plot "
+                         "them against their trials from rest instead of training")
     args = ap.parse_args()
     args.out = args.out or f"runs/curve_{args.experiment}"
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.runs:
+        from omegaconf import OmegaConf
+
+        rows = []
+        for run in map(pathlib.Path, args.runs):
+            cfg = OmegaConf.load(run / ".hydra" / "config.yaml")
+            rows.append(run_row(cfg.character, int(cfg.n_trials), list(OmegaConf.load(run / ".hydra" / "overrides.yaml")),
+                                run, run / "eval"))
+        rows.sort(key=lambda r: r["n_trials"])
+        (out / "curve.jsonl").write_text("".join(json.dumps(x) + "\n" for x in rows))
+        plot(rows, out / "curve.png", f"{rows[0]['experiment']}: held-out control against trials from rest", "n_trials")
+        (out / "curve.md").write_text(table(rows))
+        print(table(rows))
+        print(f"wrote {out / 'curve.jsonl'}, {out / 'curve.png'}, {out / 'curve.md'}")
+        return
     rows = []
     for k in args.trials:
         rows.append(point(args, k))

@@ -257,8 +257,9 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     curve = []
     for path in _curve_checkpoints(ckpt, int(cfg.curve_checkpoints)):
         st, m = checkpoint_lib.load(path, template)
-        r = rollout(st.policy, setup.weights, first.q_init, first.goals, first.headings)
-        e = evaluate.joint_position_error(ch, r.q, ref.q)
+        # the test cases' own shapes (the compiled rollout); the error reads the first n_ref, first T steps
+        r = rollout(st.policy, setup.weights, cases.q_init, cases.goals, cases.headings)
+        e = evaluate.joint_position_error(ch, r.q[:n_ref], ref.q)
         curve.append({"iteration": int(m["iteration"]), "joint_position_error": float(np.nanmean(e)),
                       "checkpoint": str(path)})
         print(f"[cio-eval] test error at outer iteration {m['iteration']}: {np.nanmean(e):.4f} rad", flush=True)

@@ -25,6 +25,8 @@ install: sysdeps $(STAMP)
 
 # Small default: train a small swimmer policy end to end (4 trials x 2 segments, 2x64 network),
 # then evaluate it on 8 held-out rollouts with a goal jump and write their video -> runs/demo/.
+# The evaluation's programs run briefly, so it compiles at LLVM level 0 (143 s -> 122 s cold;
+# the training's 80 steps would run 3x slower that way).
 # The swimmer, because its outer step compiles in half the biped's time;
 # `make demo DEMO_EXPERIMENT=biped` trains the biped the same way.
 DEMO_EXPERIMENT ?= swimmer
@@ -32,7 +34,8 @@ demo: install
 	$(VENV)/bin/cio-train experiment=$(DEMO_EXPERIMENT) n_trials=4 n_branches=1 outer_iterations=80 outer.warmup=50 \
 	  outer.fit_warmup=10 policy.hidden=64 policy.layers=2 regression.epochs=5 imitation.epochs=0 \
 	  checkpoint_every=20 hydra.run.dir=runs/demo/train
-	$(VENV)/bin/cio-eval checkpoint=runs/demo/train/checkpoint.msgpack n_rollouts=8 n_reference=2 \
+	XLA_FLAGS="$$XLA_FLAGS --xla_backend_optimization_level=0" \
+	  $(VENV)/bin/cio-eval checkpoint=runs/demo/train/checkpoint.msgpack n_rollouts=8 n_reference=2 \
 	  reference_iterations=150 curve_checkpoints=3 training_tasks=false hydra.run.dir=runs/demo/eval
 
 # The demo policy steered along a scripted random walk of goals, headless: runs/demo/play/

@@ -16,6 +16,11 @@ times theirs (`/usr/bin/time -v`, read back from each point's logs); the median 
 plain-CIO step and of a joint step come from each run's metrics.jsonl.
 
     python benchmarks/segment_curve.py --experiment swimmer --trials 8 16 32 --out runs/curve_swimmer
+
+`--runs` tabulates and plots finished cio-train runs instead (each folder with its cio-eval in
+eval/), against their trials from rest:
+
+    python benchmarks/segment_curve.py --runs runs/imit_swimmer_t32 runs/imit_swimmer_t64 --out runs/curve_trials
 """
 
 from __future__ import annotations

@@ -31,9 +31,7 @@ config = dataclasses.replace(imitation_config(cfg), epochs=args.epochs)
 segments = imitation.Segments(setup, state, ecfg, config)
 data = imitation.samples(expert)
 dtype = state.policy.norm.a_mean.dtype
-axes = 2 if setup.ch.spec.goal_space == "horizontal" else 3
-goal = np.asarray(segments.params.cost.task.goal)[:, :axes]
-n = goal.shape[0]
+n = segments.own_cost.shape[0]
 print(f"{n} segments, {data.inputs.shape[0]} samples, {args.epochs} epochs")
 rows = []
 for size in args.sizes:
@@ -46,7 +44,7 @@ for size in args.sizes:
     pol, err = imitation.fit(sized, config, pol, data, k_fit)
     fit_s = time.perf_counter() - t0
     roots = evaluate.root_positions(setup.ch, segments.policy_executions(pconfig, pol))
-    final = np.linalg.norm(roots[:, -1, :axes] - goal, axis=1)
+    final = evaluate.goal_distance(setup.ch, roots[:, -1], segments.params.cost.task.goal)
     row = dict(size=size, epochs=args.epochs, train_error=err, within_0_2m=int(np.sum(final <= 0.2)), n=n,
                final_distance_median=float(np.median(final)), fit_s=fit_s)
     rows.append(row)

@@ -70,14 +70,12 @@ def _imitate(setup, ecfg, state, config, seed: int, out_dir: pathlib.Path) -> tu
         expert = segments.rollouts()
         np.savez(cache, **expert._asdict())
     walker = ch.spec.goal_space == "horizontal"
-    axes = 2 if walker else 3
-    goal = np.asarray(segments.params.cost.task.goal)[:, :axes]
     rows = []
     log = (out_dir / "imitation.jsonl").open("w")
 
     def on_stage(stage: imitation.Stage):
         roots = evaluate.root_positions(ch, stage.q)
-        final = np.linalg.norm(roots[:, -1, :axes] - goal, axis=1)
+        final = evaluate.goal_distance(ch, roots[:, -1], segments.params.cost.task.goal)
         row = {"stage": stage.name, "within_0.2m": float(np.mean(final <= 0.2)),
                "final_distance_median": float(np.median(final)),
                "fall_rate": float(np.mean(roots[..., 2].min(axis=1) / ch.standing_height < 0.7)) if walker else None,

@@ -113,12 +113,16 @@ def finite_median(v) -> float | None:
     return float(np.median(v[np.isfinite(v)])) if np.isfinite(v).any() else None
 
 
+def goal_distance(ch: Character, root, goal) -> np.ndarray:
+    """Distance [R] of root positions [R, 3] to goals [R, 3]: horizontal for walkers, 3D otherwise."""
+    axes = 2 if ch.spec.goal_space == "horizontal" else 3
+    return np.linalg.norm(np.asarray(root)[:, :axes] - np.asarray(goal)[:, :axes], axis=1)
+
+
 def rollout_metrics(ch: Character, ro: execute.Rollout, cases: TestCases, success_radius: float = 0.2,
                     fall_ratio: float = 0.7) -> RolloutMetrics:
     root = root_positions(ch, ro.q)
-    goal = np.asarray(cases.goals[:, -1])
-    axes = 2 if ch.spec.goal_space == "horizontal" else 3
-    dist = np.linalg.norm(root[:, -1, :axes] - goal[:, :axes], axis=1)
+    dist = goal_distance(ch, root[:, -1], cases.goals[:, -1])
     rf = np.sqrt(np.mean(np.asarray(ro.info.root_force_ratio) ** 2, axis=1))
     if ch.spec.goal_space == "horizontal":  # walkers can fall
         low = np.min(root[:, :, 2], axis=1) / ch.standing_height
@@ -126,7 +130,7 @@ def rollout_metrics(ch: Character, ro: execute.Rollout, cases: TestCases, succes
     else:
         low = np.full(dist.shape, np.nan)
         fell = np.zeros(dist.shape, bool)
-    first = np.linalg.norm(root[:, cases.switch_step, :axes] - np.asarray(cases.goals[:, 0, :axes]), axis=1)
+    first = goal_distance(ch, root[:, cases.switch_step], cases.goals[:, 0])
     return RolloutMetrics(dist, dist <= success_radius, fell, rf, low, first)
 
 

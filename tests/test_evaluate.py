@@ -94,3 +94,16 @@ def test_training_task_medians_skip_non_finite_rollouts():
     assert finite_median([0.3, np.nan, 0.1, np.inf, 0.2]) == pytest.approx(0.2)
     assert finite_median([np.nan, np.nan]) is None
     assert finite_median(np.array([[1.0, 2.0], [3.0, 4.0]])) == pytest.approx(2.5)
+
+
+def test_diverged_rollouts(swimmer):
+    """A rollout that blew up (a non-finite pose, or a coordinate moving at or above
+    hard_physics.MAX_SPEED between two control steps) is flagged; a steady one, and one
+    just below the speed bound, are not. Exact: the speeds are built from the bound."""
+    from cio_jax.execution.hard_physics import MAX_SPEED
+
+    q = np.tile(np.asarray(swimmer.reference_qpos), (4, 6, 1))
+    q[1, 3:, 8] += 0.99 * MAX_SPEED * swimmer.dt  # fast, but under the bound
+    q[2, 4:, 9] += 1e38  # finite, astronomically large (cio-eval's curve saw 2.8e38 rad)
+    q[3, 5, 7] = np.nan
+    np.testing.assert_array_equal(evaluate.diverged(swimmer, q), [False, False, True, True])

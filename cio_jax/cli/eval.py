@@ -58,8 +58,9 @@ def _plot(train_rows, curve, path: pathlib.Path) -> None:
     ax1.set_ylabel("training error", color="tab:blue")
     ax2 = ax1.twinx()
     if curve:
-        # log scale: an early checkpoint's diverging rollouts can be orders of magnitude off
-        ax2.semilogy([c["iteration"] for c in curve], [c["joint_position_error"] for c in curve], "o-",
+        # log scale: an early checkpoint's errors can be an order of magnitude off (diverged rollouts are apart)
+        err = [np.nan if c["joint_position_error"] is None else c["joint_position_error"] for c in curve]
+        ax2.semilogy([c["iteration"] for c in curve], err, "o-",
                      color="tab:red", label="test joint position error")
     ax2.set_ylabel("test joint position error (rad)", color="tab:red")
     fig.legend(loc="upper center", fontsize=8)
@@ -200,6 +201,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     import jax
 
     from cio_jax.evaluation import evaluate
+    from cio_jax.execution.hard_physics import MAX_SPEED
     from cio_jax.model import render
 
     require(cfg.checkpoint is not None, "checkpoint=<run dir>/checkpoint.msgpack is required")
@@ -227,9 +229,10 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     jax.block_until_ready(ro)
     rollout_s = time.perf_counter() - t0
     rm = evaluate.rollout_metrics(ch, ro, cases, cfg.success_radius, cfg.fall_ratio)
-    bad = ~np.isfinite(rm.final_goal_distance)
+    bad = evaluate.diverged(ch, ro.q)
     if bad.any():
-        print(f"[cio-eval] warning: rollouts {np.flatnonzero(bad).tolist()} became non-finite", flush=True)
+        print(f"[cio-eval] warning: rollouts {np.flatnonzero(bad).tolist()} diverged (non-finite, or a speed "
+              f"above {MAX_SPEED:g})", flush=True)
     step_ms = evaluate.step_time_ms(ch, ocfg.policy, ecfg, setup.weights, state.policy, cases.q_init[0],
                                     cases.goals[0, 0], cases.headings[0, 0], ocfg.n_memory)
     first_reached = float(np.mean(rm.first_goal_distance <= cfg.success_radius))
@@ -260,9 +263,13 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
         # the test cases' own shapes (the compiled rollout); the error reads the first n_ref, first T steps
         r = rollout(st.policy, setup.weights, cases.q_init, cases.goals, cases.headings)
         e = evaluate.joint_position_error(ch, r.q[:n_ref], ref.q)
-        curve.append({"iteration": int(m["iteration"]), "joint_position_error": float(np.nanmean(e)),
-                      "checkpoint": str(path)})
-        print(f"[cio-eval] test error at outer iteration {m['iteration']}: {np.nanmean(e):.4f} rad", flush=True)
+        blown = evaluate.diverged(ch, r.q[:n_ref])
+        mean = float(np.nanmean(e[~blown])) if (~blown).any() else None
+        curve.append({"iteration": int(m["iteration"]), "joint_position_error": mean,
+                      "diverged_rollouts": int(blown.sum()), "checkpoint": str(path)})
+        apart = f" ({int(blown.sum())} of {n_ref} rollouts diverged, counted apart)" if blown.any() else ""
+        print(f"[cio-eval] test error at outer iteration {m['iteration']}: "
+              f"{'none' if mean is None else f'{mean:.4f} rad'}{apart}", flush=True)
 
     training_tasks = None
     if cfg.training_tasks:
@@ -279,7 +286,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
         "checkpoint": str(ckpt), "character": ch.name, "ablation": train_cfg.get("ablation_name", "full"),
         "iteration": int(state.iteration), "seed": cfg.seed,
         "n_rollouts": cfg.n_rollouts, "steps": steps, "switch_step": switch,
-        **_rollout_summary(rm, jpe, n_ref, step_ms, walker, first_reached),
+        **_rollout_summary(rm, jpe, n_ref, step_ms, walker, first_reached), "diverged_rate": float(np.mean(bad)),
         "joint_position_error_hold_still": {"mean": float(np.mean(still)), "std": float(np.std(still))},
         "train_error": train_rows[-1]["train_error"] if train_rows else None,
         "test_error_curve": curve,

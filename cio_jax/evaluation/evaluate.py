@@ -113,6 +113,18 @@ def finite_median(v) -> float | None:
     return float(np.median(v[np.isfinite(v)])) if np.isfinite(v).any() else None
 
 
+def diverged(ch: Character, q_rollout) -> np.ndarray:
+    """Rollouts [R] that blew up: a non-finite pose, or a coordinate that moved faster than
+    `hard_physics.MAX_SPEED` between two control steps (q_rollout [R, steps + 1, nq]).
+    Their errors are astronomically large but finite and would swamp any mean."""
+    from cio_jax.execution.hard_physics import MAX_SPEED
+
+    q = np.asarray(q_rollout, dtype=float)
+    with np.errstate(invalid="ignore", over="ignore"):
+        fast = np.abs(np.diff(q, axis=1)) / ch.dt >= MAX_SPEED
+    return ~np.isfinite(q).all(axis=(1, 2)) | fast.any(axis=(1, 2))
+
+
 def goal_distance(ch: Character, root, goal) -> np.ndarray:
     """Distance [R] of root positions [R, 3] to goals [R, 3]: horizontal for walkers, 3D otherwise."""
     axes = 2 if ch.spec.goal_space == "horizontal" else 3

@@ -7,7 +7,8 @@ checkpoint's last step if `outer.goal_sweep` turned it, rotated about a random a
 perpendicular to it, same distance), and toward uniformly random goals.
 Reported per offset: the median final distance to the goal and the fraction within
 `--radius` m (a rollout that became non-finite fails, is counted in `diverged` and left out
-of the median). Offset 0 is the trials' own goals; a policy that generalises degrades
+of the median), and that fraction around the trials whose own goal the policy reaches (the
+width of its basin where it has one). Offset 0 is the trials' own goals; a policy that generalises degrades
 slowly with the offset, one that memorised its trials falls to the random-goal level
 within a few degrees. Prints one line per row and writes JSON.
 
@@ -83,14 +84,18 @@ def main():
         return {"n": int(d.size), "diverged": int((~np.isfinite(d)).sum()),
                 "final_distance_median": evaluate.finite_median(d), "success_rate": float(np.mean(d <= args.radius))}
 
+    own = final_distance(trial_dirs, 0.0) <= args.radius  # [trials]: the policy reaches the trial's own goal
     rows = []
     for noise in args.joint_noise:
         for deg in args.offsets:
             d = final_distance(rotated(np.tile(trial_dirs, (args.repeats, 1)), np.deg2rad(deg), rng), noise)
-            rows.append({"joint_noise": noise, "offset_deg": deg, **summary(d)})
+            around = (d.reshape(args.repeats, -1) <= args.radius)[:, own]
+            rows.append({"joint_noise": noise, "offset_deg": deg, **summary(d),
+                         "success_rate_around_reached": float(around.mean()) if own.any() else None})
             print(f"joint noise {noise:.2f} rad, {deg:5.1f}° from a trial goal: final distance median "
-                  f"{rows[-1]['final_distance_median']:.3f} m, within {args.radius} m {rows[-1]['success_rate']:.2f}",
-                  flush=True)
+                  f"{rows[-1]['final_distance_median']:.3f} m, within {args.radius} m {rows[-1]['success_rate']:.2f}"
+                  f" (around the {int(own.sum())} trials whose own goal is reached: "
+                  f"{rows[-1]['success_rate_around_reached']})", flush=True)
     v = rng.standard_normal((args.random_goals, 3))
     if horizontal:
         v[:, 2] = 0.0
@@ -99,7 +104,8 @@ def main():
     random_row = summary(d)
     print(f"random goals: final distance median {random_row['final_distance_median']:.3f} m, within "
           f"{args.radius} m {random_row['success_rate']:.2f}", flush=True)
-    result = {"checkpoint": args.checkpoint, "n_trials": int(len(trial)), "horizon": T, "radius": args.radius,
+    result = {"checkpoint": args.checkpoint, "n_trials": int(len(trial)), "own_goals_reached": int(own.sum()),
+              "horizon": T, "radius": args.radius,
               "offsets": rows, "random_goals": random_row}
     run_analysis.write(args, "goal_generalisation.json", result)
 

@@ -25,7 +25,6 @@ Only the training segments' starts and goals are used (X̄'s starts, as cio-eval
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 from typing import NamedTuple
 
@@ -78,28 +77,13 @@ class Segments:
         self.pinned, _ = replanning.make_problem(ch, cfg.horizon, cfg.n_memory)
         self.x = state.x
         self.params = outer.task_params(setup, state, jax.random.PRNGKey(0), cfg.alpha)
-        self._own_cost = jax.jit(jax.vmap(lambda xi, p: solver.cost(self.pinned, xi, replanning.pin_params(p, xi, 0)),
-                                          in_axes=(0, outer.PARAM_AXES)))
-        self.own_cost = np.asarray(self._own_cost(self.x, self.params))
+        self.own_cost = np.asarray(jax.jit(jax.vmap(
+            lambda xi, p: solver.cost(self.pinned, xi, replanning.pin_params(p, xi, 0)),
+            in_axes=(0, outer.PARAM_AXES)))(self.x, self.params))
         self._expert = jax.jit(jax.vmap(self._one, in_axes=(0, outer.PARAM_AXES, None, None)),
                                static_argnums=(2,))
         self._alone = jax.jit(jax.vmap(self._alone_one, in_axes=(0, outer.PARAM_AXES, None, None)),
                               static_argnums=(2,))
-
-    def toward(self, index, goals, headings) -> Segments:
-        """Segments `index` [K] (with repeats) re-aimed at other goals [K, 3] and headings
-        [K]: re-planning then acts from each one's start toward its new goal, warm-started
-        from its X̄ (X̄'s own cost, the blow-up filter's scale, taken at the new goal)."""
-        index = jnp.asarray(index)
-        out = copy.copy(self)
-        out.x = jax.tree.map(lambda a: a[index], self.x)
-        params = jax.tree.map(lambda ax, sub: sub if ax is None else jax.tree.map(lambda a: a[index], sub),
-                              outer.PARAM_AXES, self.params, is_leaf=lambda v: v is None)
-        task = params.cost.task._replace(goal=jnp.asarray(goals, params.cost.task.goal.dtype),
-                                         heading=jnp.asarray(headings, params.cost.task.heading.dtype))
-        out.params = params._replace(cost=params.cost._replace(task=task))
-        out.own_cost = np.asarray(self._own_cost(out.x, out.params))
-        return out
 
     def _one(self, xi, p, pconfig, pol):
         policy = None if pconfig is None else (pconfig, pol)

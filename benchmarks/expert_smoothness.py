@@ -31,9 +31,9 @@ if args.source == "executions":
     if not expert["kept"][trials].all():
         print(f"note: {int((~expert['kept'][trials]).sum())} labels were dropped by the phase; kept in the distances")
 else:
-    import jax  # noqa: E402
+    import jax
 
-    from cio_jax.joint import coupling, outer  # noqa: E402
+    from cio_jax.joint import coupling, outer
 
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), setup.config.alpha)
     _, actions = jax.vmap(lambda xi, p: coupling.state_action(setup.ch, xi, p), in_axes=(0, outer.PARAM_AXES))(

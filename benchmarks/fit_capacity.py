@@ -56,14 +56,14 @@ for size in args.sizes:
             for lr in args.learning_rates or [config.learning_rate]]
     for k, batch, lr in grid:
         k = min(k, n)
-        sized = dataclasses.replace(sized, config=dataclasses.replace(
+        batched = dataclasses.replace(sized, config=dataclasses.replace(
             sized.config, regression=dataclasses.replace(sized.config.regression, batch_size=batch)))
         fit_config = dataclasses.replace(config, learning_rate=lr)
         data = imitation.samples(imitation.Rollouts(*(a[:k] for a in expert)))
         k_init, k_fit = jax.random.split(jax.random.PRNGKey(args.seed))
         pol = imitation.new_policy(pconfig, data, k_init, dtype)
         t0 = time.perf_counter()
-        pol, err = imitation.fit(sized, fit_config, pol, data, k_fit)
+        pol, err = imitation.fit(batched, fit_config, pol, data, k_fit)
         fit_s = time.perf_counter() - t0
         roots = evaluate.root_positions(ch, segments.policy_executions(pconfig, pol)[:k])
         final = evaluate.goal_distance(ch, roots[:, -1], np.asarray(segments.params.cost.task.goal)[:k])

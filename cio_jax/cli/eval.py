@@ -201,7 +201,6 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     import jax
 
     from cio_jax.evaluation import evaluate
-    from cio_jax.execution.hard_physics import MAX_SPEED
     from cio_jax.model import render
 
     require(cfg.checkpoint is not None, "checkpoint=<run dir>/checkpoint.msgpack is required")
@@ -232,7 +231,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     bad = evaluate.diverged(ch, ro.q)
     if bad.any():
         print(f"[cio-eval] warning: rollouts {np.flatnonzero(bad).tolist()} diverged (non-finite, or a speed "
-              f"above {MAX_SPEED:g})", flush=True)
+              f"above {evaluate.MAX_SPEED:g})", flush=True)
     step_ms = evaluate.step_time_ms(ch, ocfg.policy, ecfg, setup.weights, state.policy, cases.q_init[0],
                                     cases.goals[0, 0], cases.headings[0, 0], ocfg.n_memory)
     first_reached = float(np.mean(rm.first_goal_distance <= cfg.success_radius))

@@ -29,6 +29,7 @@ from cio_jax.cio import problem as problem_lib
 from cio_jax.cio.costs import CostWeights, TaskData
 from cio_jax.cio.tasks import goal_directions
 from cio_jax.execution import execute
+from cio_jax.execution.hard_physics import MAX_SPEED
 from cio_jax.model import physics, quaternion
 from cio_jax.model.character import Character
 from cio_jax.model.trajectory import Trajectory
@@ -117,8 +118,6 @@ def diverged(ch: Character, q_rollout) -> np.ndarray:
     """Rollouts [R] that blew up: a non-finite pose, or a coordinate that moved faster than
     `hard_physics.MAX_SPEED` between two control steps (q_rollout [R, steps + 1, nq]).
     Their errors are astronomically large but finite and would swamp any mean."""
-    from cio_jax.execution.hard_physics import MAX_SPEED
-
     q = np.asarray(q_rollout, dtype=float)
     with np.errstate(invalid="ignore", over="ignore"):
         fast = np.abs(np.diff(q, axis=1)) / ch.dt >= MAX_SPEED

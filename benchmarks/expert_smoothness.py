@@ -19,6 +19,7 @@ import run_analysis
 
 ap = run_analysis.parser(__doc__)
 ap.add_argument("--source", choices=["executions", "trajectories"], default="executions")
+ap.add_argument("--expert", default=None, help="executions .npz (default: the run's imitation_expert.npz)")
 ap.add_argument("--bands", type=float, nargs="+", default=[0, 10, 20, 40, 90, 180], help="angle bands (degrees)")
 args = ap.parse_args()
 cfg, setup, ecfg, state, meta = run_analysis.load(args)
@@ -26,7 +27,7 @@ from cio_jax.joint.segments import root_trials  # noqa: E402
 
 trials = root_trials(setup.segments)
 if args.source == "executions":
-    expert = np.load(pathlib.Path(args.checkpoint).parent / "imitation_expert.npz")
+    expert = np.load(args.expert or pathlib.Path(args.checkpoint).parent / "imitation_expert.npz")
     labels = expert["labels"][trials]  # [K, T, da]
     if not expert["kept"][trials].all():
         print(f"note: {int((~expert['kept'][trials]).sum())} labels were dropped by the phase; kept in the distances")

@@ -27,6 +27,7 @@ ap.add_argument("--learning-rates", type=float, nargs="+", default=None, help="d
 ap.add_argument("--seed", type=int, default=0)
 ap.add_argument("--test-cases", type=int, default=50)
 ap.add_argument("--eval-seed", type=int, default=1, help="cio-eval's seed: its held-out test cases")
+ap.add_argument("--expert", default=None, help="executions .npz (default: the run's imitation_expert.npz)")
 args = ap.parse_args()
 cfg, setup, ecfg, state, meta = run_analysis.load(args)
 import jax  # noqa: E402
@@ -37,7 +38,7 @@ from cio_jax.evaluation import evaluate  # noqa: E402
 from cio_jax.execution import imitation  # noqa: E402
 
 ch, T = setup.ch, setup.config.horizon
-expert = imitation.Rollouts(**dict(np.load(pathlib.Path(args.checkpoint).parent / "imitation_expert.npz")))
+expert = imitation.Rollouts(**dict(np.load(args.expert or pathlib.Path(args.checkpoint).parent / "imitation_expert.npz")))
 config = dataclasses.replace(imitation_config(cfg), epochs=args.epochs)
 segments = imitation.Segments(setup, state, ecfg, config)
 dtype = state.policy.norm.a_mean.dtype
@@ -82,4 +83,5 @@ for size in args.sizes:
               f"median {row['final_distance_median']:.3f} m  held-out first goals "
               f"{row['held_out_first_goal_reached']:.2f} (median {row['held_out_first_goal_distance_median']:.3f} m)"
               f"  fit {fit_s:.0f} s", flush=True)
-run_analysis.write(args, "fit_capacity.json", {"checkpoint": args.checkpoint, "eval_seed": args.eval_seed, "rows": rows})
+run_analysis.write(args, "fit_capacity.json",
+                   {"checkpoint": args.checkpoint, "expert": args.expert, "eval_seed": args.eval_seed, "rows": rows})

@@ -3,6 +3,7 @@
 Writes into the Hydra run dir:
     metrics.jsonl          one line per outer step (costs, train error, gains, time)
     checkpoint.msgpack     the latest TrainState (+ the resolved config); the final one at the end
+                           (with `outer.family_stages`, also once the family is solved, before step 1)
     checkpoints/iter_XXXXXX.msgpack   every `checkpoint_every` steps (cio-eval's test-error curve)
     train_summary.json     compile_s, train_s, iterations, final errors, `imitation` (its stages)
     training.png           training curves
@@ -131,6 +132,15 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
         state = outer.init_state(setup, jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 2))
         rows = []
         metrics_path.write_text("")
+        if setup.config.family_stages:
+            from cio_jax.joint import family
+
+            t0 = time.perf_counter()
+            print(f"[cio-train] the segments' first trajectories as one family ({setup.config.family_stages} "
+                  f"goal turns of {setup.config.family_iterations} LM iterations; compiling)...", flush=True)
+            state = state._replace(x=family.family_trajectories(setup, state.x, log=lambda m: print(m, flush=True)))
+            train_s_before = time.perf_counter() - t0
+            checkpoint.save(ckpt_path, state, {"config": resolved, "iteration": 0, "train_s": train_s_before})
     n = setup.segments.parent.shape[0]
     ds, da = setup.sizes
     for note in setup.ch.notes:

@@ -74,7 +74,8 @@ def task_params(setup: Setup, state: TrainState, key, alpha) -> coupling.Couplin
     tasks, ptask = segments_lib.initial_states(ch, setup.segments, state.x, cfg.n_memory, dtype)
     noise = cfg.sensor_noise * jax.random.normal(key, (n, cfg.horizon, ds), dtype)
     lm_iteration = state.iteration * cfg.to_iterations
-    scale = jnp.asarray(problem_lib.continuation(lm_iteration, cfg.continuation_start, cfg.continuation_ramp), dtype)
+    ramp = 0 if cfg.family_stages else cfg.continuation_ramp  # the family did the continuation at its root
+    scale = jnp.asarray(problem_lib.continuation(lm_iteration, cfg.continuation_start, ramp), dtype)
     return coupling.CouplingParams(
         cost=CostParams(tasks, setup.weights, scale), ptask=ptask, policy=state.policy, noise=noise,
         gains=state.gains if cfg.use_gains else jnp.zeros_like(state.gains),

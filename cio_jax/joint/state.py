@@ -48,13 +48,15 @@ class OuterConfig:
     mu0: float = 1e-2  # initial LM damping
     continuation_start: float = 1.0  # physics scale at LM iteration 0 (cio-optimize's continuation)
     continuation_ramp: int = 0  # LM iterations (outer steps × to_iterations) to reach scale 1
+    family_stages: int = 0  # > 0: X̄ starts as one family, S goal turns (joint/family.py); 0: from rest
+    family_iterations: int = 50  # LM iterations of each of those turns
     policy: policy_lib.PolicyConfig = policy_lib.PolicyConfig()
     regression: regression.RegressionConfig = regression.RegressionConfig()
 
     def validate(self) -> OuterConfig:
-        for name in ("horizon", "to_iterations", "gains_every"):
+        for name in ("horizon", "to_iterations", "gains_every", "family_iterations"):
             at_least(name, getattr(self, name), 1)
-        for name in ("n_memory", "warmup", "continuation_ramp"):
+        for name in ("n_memory", "warmup", "continuation_ramp", "family_stages"):
             at_least(name, getattr(self, name), 0)
         in_interval("continuation_start", self.continuation_start, 0, 1)
         for name in ("alpha", "eta", "sensor_noise"):

@@ -27,6 +27,7 @@ def test_defaults_compose():
     assert _cfg("ablation=no_noise").policy.hidden_noise == 0.0
     assert _cfg("ablation=no_joint").outer.joint is False
     assert build_setup(_cfg("experiment=swimmer", "outer.fit_warmup=20"))[0].config.fit_warmup == 20
+    assert build_setup(_cfg("experiment=swimmer", "outer.family_stages=12"))[0].config.family_stages == 12
     ev = _cfg("training_tasks=false", "reference_cache=null", name="eval")
     assert ev.training_tasks is False and ev.reference_cache is None
 
@@ -55,6 +56,8 @@ def test_schema_defaults_are_the_library_defaults():
     ("outer.gains_every=0", "gains_every: must be an integer >= 1"),
     ("policy_frame=wing", "policy_frame: must be 'goal' or 'body'"),
     ("outer.fit_warmup=0", "fit_warmup: must be null"),
+    ("outer.family_stages=-1", "family_stages: must be an integer >= 0"),
+    ("outer.family_iterations=0", "family_iterations: must be an integer >= 1"),
     ("experimental.goal_tangents=-0.1", "experimental.goal_tangents: must be > 0"),
 ])
 def test_bad_values_are_named(override, message):

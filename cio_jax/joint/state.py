@@ -48,7 +48,9 @@ class OuterConfig:
     mu0: float = 1e-2  # initial LM damping
     continuation_start: float = 1.0  # physics scale at LM iteration 0 (cio-optimize's continuation)
     continuation_ramp: int = 0  # LM iterations (outer steps × to_iterations) to reach scale 1
-    family_stages: int = 0  # > 0: X̄ starts as one family, S goal turns (joint/family.py); 0: from rest
+    # > 0: X̄ starts as one family of S goal turns (cio-train calls joint/family.py's
+    # family_trajectories after init_state; the outer steps then skip the continuation); 0: from rest
+    family_stages: int = 0
     family_iterations: int = 50  # LM iterations of each of those turns
     policy: policy_lib.PolicyConfig = policy_lib.PolicyConfig()
     regression: regression.RegressionConfig = regression.RegressionConfig()

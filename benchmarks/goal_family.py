@@ -2,8 +2,9 @@
 (issue 27 item 6).
 
 `goal_continuation.py` found CIO's trials from rest isolated optima, and a continuation in
-the goal direction a family. Here every trial of the run at `checkpoint` is solved by a fan
-continuation from one root direction d₀ (`--root`, default the body's forward axis +x):
+the goal direction a family. Here every trial of the run at `checkpoint` is solved by
+`cio.goal_family.solve_family` from one root direction d₀ (`--root`, default the body's
+forward axis +x):
 
     stage 0        d₀ solved from rest (the run's iterations and physics continuation)
     stage s = 1…S  every trial k toward the direction slerp(d₀, d_k, s/S), warm-started
@@ -37,6 +38,7 @@ cfg, setup, ecfg, state, meta = run_analysis.load(args)
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
+from cio_jax.cio import goal_family  # noqa: E402
 from cio_jax.cio import problem as problem_lib  # noqa: E402
 from cio_jax.config.build import imitation_config  # noqa: E402
 from cio_jax.evaluation import evaluate  # noqa: E402
@@ -45,38 +47,22 @@ from cio_jax.joint import outer  # noqa: E402
 from cio_jax.joint.segments import root_trials  # noqa: E402
 
 ch, ocfg = setup.ch, setup.config
-T = ocfg.horizon
-problem = problem_lib.make_problem(ch, T, ocfg.n_memory)
+problem = problem_lib.make_problem(ch, ocfg.horizon, ocfg.n_memory)
 trials = root_trials(setup.segments)
 params = outer.task_params(setup, state, jax.random.PRNGKey(0), ocfg.alpha)
 tasks = jax.tree.map(lambda a: a[trials], params.cost.task)  # the trials' starts (at rest) and goals
-start = np.asarray(tasks.goal) - np.asarray(setup.segments.offset)[trials]
-d = np.asarray(setup.segments.offset)[trials]
-d /= np.linalg.norm(d, axis=1, keepdims=True)
-d0 = np.asarray(args.root, float) / np.linalg.norm(args.root)
-omega = np.arccos(np.clip(d @ d0, -1, 1))  # [K] each trial's path angle
-
-
-def toward(s: float):
-    """The trials' tasks with goals turned the fraction s of the way from d₀ to d_k."""
-    w0 = np.where(omega > 1e-6, np.sin((1 - s) * omega) / np.maximum(np.sin(omega), 1e-9), 1 - s)
-    w1 = np.where(omega > 1e-6, np.sin(s * omega) / np.maximum(np.sin(omega), 1e-9), s)
-    u = w0[:, None] * d0 + w1[:, None] * d
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    return tasks._replace(goal=jnp.asarray(start + cfg.distance * u, tasks.goal.dtype))
-
-
 t0 = time.perf_counter()
-root_task = jax.tree.map(lambda a: a[:1], toward(0.0))
-root = problem_lib.optimize_tasks(problem, ch, root_task, setup.weights, int(args.iterations or cfg.iterations),
-                                  ocfg.continuation_start, ocfg.continuation_ramp)
-x = jax.tree.map(lambda a: jnp.repeat(a, len(trials), 0), root.x)
-for s in range(1, args.stages + 1):
-    its = args.stage_iterations + (args.polish if s == args.stages else 0)
-    st = problem_lib.optimize_tasks(problem, ch, toward(s / args.stages), setup.weights, its, 1.0, 0, x0=x)
-    x = st.x
+
+
+def progress(s, st):
     print(f"stage {s}/{args.stages}: cost median {np.median(np.asarray(st.cost)):.3f}  "
           f"({time.perf_counter() - t0:.0f} s)", flush=True)
+
+
+st = goal_family.solve_family(problem, ch, tasks, setup.weights, args.stages, args.stage_iterations,
+                              int(args.iterations or cfg.iterations), ocfg.continuation_start,
+                              ocfg.continuation_ramp, args.polish, args.root, progress)
+x = st.x
 family_s = time.perf_counter() - t0
 final = evaluate.goal_distance(ch, evaluate.root_positions(ch, np.asarray(x.q))[:, -1], np.asarray(tasks.goal))
 run_x = jax.tree.map(lambda a: a[trials], state.x)
@@ -99,7 +85,7 @@ out = pathlib.Path(args.checkpoint).parent / "goal_family_expert.npz"
 np.savez(out, **roll._asdict())
 print(f"wrote {out}")
 run_analysis.write(args, "goal_family.json", {
-    "checkpoint": args.checkpoint, "root": d0.tolist(), "stages": args.stages,
+    "checkpoint": args.checkpoint, "root": args.root, "stages": args.stages,
     "stage_iterations": args.stage_iterations, "polish": args.polish, "family_s": family_s,
     "cost_median": float(np.median(np.asarray(st.cost))), "final_goal_distance_median": float(np.median(final)),
     "expert_s": expert_s, "expert_within_0_2m": int(reached.sum()), "labels_kept": int(roll.kept.sum()),

@@ -54,7 +54,6 @@ def test_schema_defaults_are_the_library_defaults():
     ("+weights.wings=1", "weights: unknown field(s) ['wings']"),
     ("execution.iterations=0", "execution.iterations"),
     ("outer.gains_every=0", "gains_every: must be an integer >= 1"),
-    ("policy_frame=wing", "policy_frame: must be 'goal' or 'body'"),
     ("outer.fit_warmup=0", "fit_warmup: must be null"),
     ("outer.family_stages=-1", "family_stages: must be an integer >= 0"),
     ("outer.family_iterations=0", "family_iterations: must be an integer >= 1"),
@@ -107,12 +106,16 @@ def test_every_weight_is_overridable():
     assert opt.weights.torque == 0.5 and opt.weights.flight == 1e4
 
 
-def test_policy_frame_override():
-    setup, _ = build_setup(_cfg("experiment=swimmer", "policy_frame=goal"))
-    assert setup.ch.spec.policy_frame == "goal"
-    assert build_setup(_cfg("experiment=swimmer", "policy_frame=body"))[0].ch.spec.policy_frame == "body"
-    with pytest.raises(ConfigError, match="'body' needs goal_space='3d'"):
-        build_setup(_cfg("experiment=biped", "policy_frame=body"))
+def test_the_removed_body_frame_is_refused_by_name():
+    """`policy_frame=body` left (docs/experiments.md §33): the override says so, a run saved
+    with it is refused by name, and one saved in the goal frame still builds."""
+    from omegaconf import OmegaConf
+
+    assert "body frame measured worse" in schema.removed_override(["policy_frame=body"])
+    saved = OmegaConf.to_container(_cfg("experiment=swimmer"))
+    with pytest.raises(ConfigError, match="policy_frame: 'body' was removed"):
+        build_setup({**saved, "policy_frame": "body"})
+    assert build_setup({**saved, "policy_frame": "goal"})[0].ch.name == "swimmer"
 
 
 def test_goal_tangents_plug_in_as_a_sample_source():

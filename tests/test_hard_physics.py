@@ -35,7 +35,7 @@ def _free_fall_step(ch, seed=0):
     v_des = v0.copy()
     v_des[ch.actuated_dofs] += rng.normal(0, 1.0, ch.actuated_dofs.size)
     start = execute.start_state(ch, q0, 0)._replace(v_prev=jnp.asarray(v0))
-    a_des = observation.act(ch, jnp.asarray(v_des), start.r, start.r, jnp.zeros((ch.n_contacts, 3)), 0.0, start.q)
+    a_des = observation.act(ch, jnp.asarray(v_des), start.r, start.r, jnp.zeros((ch.n_contacts, 3)), 0.0)
     nxt, _ = jax.jit(lambda s, a: execute.track_step(ch, execute.ExecConfig(), CostWeights(), s, a,
                                                      jnp.zeros(3), 0.0))(start, a_des)
     return q0, v0, start, nxt

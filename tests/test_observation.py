@@ -1,13 +1,11 @@
 """Sensory state and action (observation.py) on the biped (free root, 8 contacts) and
-the swimmer (body frame).
+the swimmer (3D goals, no contacts).
 
 Oracles: invariance under a world yaw rotation + translation applied to the task and the
-trajectory together (the goal frame removes it; exact up to rounding, 1e-12); for the
-swimmer's body frame, invariance under any 3D rotation + translation (1e-12);
+trajectory together (the goal frame removes it; exact up to rounding, 1e-12);
 `decode_action` inverts `act` (1e-12); the sizes formula against the arrays.
 """
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -100,58 +98,17 @@ def test_decode_inverts_act(biped):
     np.testing.assert_allclose(d.r_rate, (r_next - r) / biped.dt, atol=1e-12)
 
 
-def _quat_from_axis_angle(axis, angle):
-    axis = np.asarray(axis, float) / np.linalg.norm(axis)
-    return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
-
-
-@pytest.fixture(scope="module")
-def swimmer_body():
-    import dataclasses
-
+def test_swimmer_decode_inverts_act():
+    """The swimmer's goal frame (the world's axes, 3D goals, no contacts): decode ∘ act is
+    the identity, 1e-12."""
     from cio_jax.model.character import load_character
     from cio_jax.model.characters import SWIMMER
 
-    return load_character(dataclasses.replace(SWIMMER, policy_frame="body"))
-
-
-@pytest.mark.parametrize("first", [True, False])
-def test_swimmer_body_frame_invariance(swimmer_body, first):
-    """policy_frame='body': any 3D rotation + translation of the whole state (and goal)
-    leaves s and a unchanged, 1e-12 (zero-gravity swimmer: no preferred direction)."""
-    swimmer = swimmer_body
-    rng = np.random.default_rng(3)
-    q = _random_poses(swimmer, rng, joint_noise=0.2, turn_noise=0.3)
-    window = Trajectory(jnp.asarray(q), jnp.zeros((3, 0, 3)), jnp.asarray(rng.normal(size=(3, 2))))
-    goal, v_prev = rng.normal(size=3), rng.normal(size=swimmer.nv)
-    task = _Task(jnp.asarray(goal), jnp.asarray(0.0), jnp.asarray(v_prev), jnp.zeros((0, 3)))
-    s, a = observation.window_state_action(swimmer, window, task, first)
-
-    turn = _quat_from_axis_angle([0.3, -1.0, 0.5], 2.1)
-    rot = np.asarray(quaternion.to_mat(jnp.asarray(turn)))
-    shift = np.array([1.0, -2.0, 0.5])
-    q2 = q.copy()
-    q2[:, 0:3] = q[:, 0:3] @ rot.T + shift
-    q2[:, 3:7] = np.asarray(jax.vmap(lambda b: quaternion.mul(jnp.asarray(turn), b))(jnp.asarray(q[:, 3:7])))
-    v2 = v_prev.copy()
-    v2[0:3] = rot @ v_prev[0:3]
-    moved = Trajectory(jnp.asarray(q2), window.f, window.r)
-    task2 = _Task(jnp.asarray(rot @ goal + shift), jnp.asarray(0.0), jnp.asarray(v2), jnp.zeros((0, 3)))
-    s2, a2 = observation.window_state_action(swimmer, moved, task2, first)
-    np.testing.assert_allclose(s2, s, atol=1e-12)
-    np.testing.assert_allclose(a2, a, atol=1e-12)
-
-
-def test_swimmer_decode_inverts_act(swimmer_body):
-    swimmer = swimmer_body
+    swimmer = load_character(SWIMMER)
     rng = np.random.default_rng(4)
-    q = np.array(swimmer.reference_qpos)
-    quat = rng.normal(size=4)
-    q[3:7] = quat / np.linalg.norm(quat)
     v = jnp.asarray(rng.normal(size=swimmer.nv))
     r, r_next = jnp.asarray(rng.normal(size=2)), jnp.asarray(rng.normal(size=2))
-    a = observation.act(swimmer, v, r, r_next, jnp.zeros((0, 3)), jnp.asarray(0.0), jnp.asarray(q))
-    d = observation.decode_action(swimmer, a, jnp.asarray(0.0), 2, jnp.asarray(q))
+    a = observation.act(swimmer, v, r, r_next, jnp.zeros((0, 3)), jnp.asarray(0.0))
+    d = observation.decode_action(swimmer, a, jnp.asarray(0.0), 2)
     np.testing.assert_allclose(d.v, v, atol=1e-12)
-    with pytest.raises(ValueError, match="policy_frame='body' needs the pose q"):
-        observation.act(swimmer, v, r, r_next, jnp.zeros((0, 3)), jnp.asarray(0.0))
+    np.testing.assert_allclose(d.r_rate, (r_next - r) / swimmer.dt, atol=1e-12)

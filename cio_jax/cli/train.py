@@ -112,7 +112,6 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     ckpt_path = out_dir / f"checkpoint{checkpoint.SUFFIX}"
     metrics_path = out_dir / "metrics.jsonl"
     resolved = OmegaConf.to_container(cfg, resolve=True)
-    resolved["policy_frame"] = setup.ch.spec.policy_frame  # the checkpoint's frame, whatever the default later
     resolved["start_pose"] = setup.ch.spec.start_pose  # and its start pose (cio-eval, cio-play rebuild it)
     train_s_before = 0.0
     imitated = None  # the stages of the last phase, once it has run

@@ -60,18 +60,18 @@ def build_weights(overrides) -> CostWeights:  # noqa: F821
 
 def character_spec(cfg):
     """The `CharacterSpec` of `cfg.character` (one of ours or a spec file), with the spec
-    fields that a config may set at its top level replaced where given (not null):
-    `policy_frame` (cio-train) and `start_pose` (cio-optimize, cio-train). Their values
-    are checked by `load_character`."""
+    field that a config may set at its top level replaced where given (not null):
+    `start_pose` (cio-optimize, cio-train), checked by `load_character`. A run saved with
+    the removed `policy_frame=body` is refused by name (its policy reads other inputs)."""
     from cio_jax.model.characters import spec_by_name
 
+    frame = OmegaConf.select(cfg, "policy_frame", default=None)
+    if frame not in (None, "goal"):
+        raise ConfigError(f"policy_frame: {frame!r} was removed (measured worse: docs/experiments.md §30, §33); "
+                          "only runs in the goal frame load")
     spec = spec_by_name(cfg.character)
-    changes = {}
-    for key in ("policy_frame", "start_pose"):
-        value = OmegaConf.select(cfg, key, default=None)
-        if value is not None:
-            changes[key] = str(value)
-    return dataclasses.replace(spec, **changes)
+    pose = OmegaConf.select(cfg, "start_pose", default=None)
+    return spec if pose is None else dataclasses.replace(spec, start_pose=str(pose))
 
 
 def build_setup(cfg):

@@ -41,6 +41,8 @@ REMOVED = {
     **{f"experimental.{k}": "removed (no benefit measured; docs/experiments.md §20)" for k in (
         "replanned_branches", "replanned_iterations")},
     "outer.goal_tangents": "moved to experimental.goal_tangents=<sigma m>",
+    "policy_frame": "removed: the body frame measured worse (docs/experiments.md §30, §33); the policy's "
+                    "axes are the goal's",
 }
 
 
@@ -135,7 +137,6 @@ class TrainSettings:
     timestep: Optional[float] = None  # Δt (s) of the optimisation and execution; null: the spec's (50 ms)
     ablation_name: str = "full"
     seed: int = 0
-    policy_frame: Optional[str] = None  # goal | body; null: the character's own
     start_pose: Optional[str] = None  # reference | stand (the stance nearest it, model/standing.py); null: the spec's
     horizon: int = OuterConfig.horizon
     distance: float = 1.0

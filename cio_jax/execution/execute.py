@@ -117,7 +117,7 @@ def track_step(ch: Character, econfig: ExecConfig, weights: CostWeights, state: 
     frame), whoever proposes it: the policy (`control_step`), or an optimised trajectory's
     own actions (`replay`, the execution's fidelity check)."""
     n_memory = state.r.shape[0]
-    des = observation.decode_action(ch, a_des, heading, n_memory, state.q)
+    des = observation.decode_action(ch, a_des, heading, n_memory)
     dummy = TaskData(q_init=state.q, v_init=state.v_prev, goal=goal, heading=heading)
     params = CostParams(dummy, physics_weights(weights), jnp.ones((), state.q.dtype))
     sqrt_w = jnp.sqrt(econfig.track_weight)
@@ -125,7 +125,7 @@ def track_step(ch: Character, econfig: ExecConfig, weights: CostWeights, state: 
     def residual(z):
         v, f, r_next = _split(ch, z, n_memory)
         window = _window(ch, state, v, f, r_next)
-        a = observation.act(ch, v, state.r, r_next, f, heading, state.q)
+        a = observation.act(ch, v, state.r, r_next, f, heading)
         dyn = costs.dynamics_residual(ch, window, jnp.asarray(1), params)
         parts = [sqrt_w * (a - a_des), dyn]
         if ch.n_contacts:
@@ -154,7 +154,7 @@ def track_step(ch: Character, econfig: ExecConfig, weights: CostWeights, state: 
         root_force_ratio=jnp.linalg.norm(root_force) / (ch.total_mass * 9.81),
         root_height=physics.forward_kinematics(ch, q_next).xpos[ch.root_body, 2],
         residual=0.5 * jnp.sum(residual(z) ** 2),
-        tracking=jnp.linalg.norm(observation.act(ch, v, state.r, r_next, f, heading, state.q) - a_des))
+        tracking=jnp.linalg.norm(observation.act(ch, v, state.r, r_next, f, heading) - a_des))
     return ExecState(q=q_next, v_prev=v, f_prev=f, r=r_next), info
 
 

@@ -209,7 +209,7 @@ def desired(ch: Character, pconfig: policy_lib.PolicyConfig, pol, state: execute
     """The policy's action at `state` and the generalized force that realises it."""
     s = observation.observe(ch, state.q, state.r, state.v_prev, state.f_prev, goal, heading)
     a_des = policy_lib.apply(pconfig, pol, s)
-    des = observation.decode_action(ch, a_des, heading, state.r.shape[0], state.q)
+    des = observation.decode_action(ch, a_des, heading, state.r.shape[0])
     acc = (des.v - state.v_prev) / ch.dt
     tau, _, _ = physics.step_features(ch, state.q, state.v_prev, acc, des.f, des.v)
     return Desired(tau=tau, f=des.f, r_next=state.r + des.r_rate * ch.dt, v=des.v)

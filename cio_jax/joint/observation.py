@@ -3,14 +3,10 @@
 METHOD.md: s^t = [q^t, r^t, q̇^{t−1}, f^{t−1}],  a^t = [q̇^t, ṙ^t, f^t].
 
 The goal frame has its origin at the goal, so behaviour does not depend on where the task
-sits in the world. Its axes G (`frame`, from the spec's `policy_frame`):
-    "goal": walkers ("horizontal" goals) R_z(ψ), x along the goal heading ψ; 3D goals the
-            world's axes (G = I);
-    "body": the root's own rotation R at step t (3D goals of characters without gravity,
-            such as the neutrally buoyant swimmer): every world rotation of a state maps to
-            the same s, so a trajectory teaches the policy all its rotated copies (and GᵀR = I:
-            the six rotation entries below are constant).
-With a free root at position p with rotation R:
+sits in the world. Its axes G (`frame`): walkers ("horizontal" goals) R_z(ψ), x along the
+goal heading ψ; 3D goals the world's axes (G = I). (The root's own axes for the swimmer,
+under which every rotated copy of a state is the same s, measured worse twice and left:
+docs/experiments.md §30, §33.) With a free root at position p with rotation R:
 
     s = [ Gᵀ(p − g) (3),  first two columns of GᵀR (6),  joint angles (nq − 7),  r (nr),
           Gᵀ v_lin, ω_local, joint velocities (nv),  Gᵀ f_c / m g (3C) ]       [ds]
@@ -58,15 +54,9 @@ def sizes(ch: Character, n_memory: int) -> Sizes:
     return Sizes(ds, da)
 
 
-def frame(ch: Character, heading, q=None) -> jax.Array:
-    """G [3, 3] of the state at pose q [nq]: R_z(ψ) for horizontal goals; for 3D goals the
-    identity ("goal") or the root rotation of q ("body", which needs q)."""
+def frame(ch: Character, heading) -> jax.Array:
+    """G [3, 3]: R_z(ψ) of the heading ψ for horizontal goals, the identity for 3D goals."""
     if ch.spec.goal_space != "horizontal":
-        if ch.spec.policy_frame == "body":
-            if q is None:
-                raise ValueError(f"character {ch.name!r}: policy_frame='body' needs the pose q")
-            a = _free_root(ch)
-            return quaternion.to_mat(q[a + 3:a + 7])
         return jnp.eye(3, dtype=jnp.result_type(heading, float))
     c, s = jnp.cos(heading), jnp.sin(heading)
     z, o = jnp.zeros_like(c), jnp.ones_like(c)
@@ -90,7 +80,7 @@ def _forces(ch: Character, g, f) -> jax.Array:
 def observe(ch: Character, q, r, v_prev, f_prev, goal, heading) -> jax.Array:
     """s [ds] from pose q [nq], memory r [nr], previous velocity [nv] and forces [C, 3]."""
     a = _free_root(ch)
-    g = frame(ch, heading, q).astype(q.dtype)
+    g = frame(ch, heading).astype(q.dtype)
     pos = g.T @ (q[a:a + 3] - goal)
     rot = g.T @ quaternion.to_mat(q[a + 3:a + 7])
     joints = jnp.concatenate([q[:a], q[a + 7:]])
@@ -98,10 +88,9 @@ def observe(ch: Character, q, r, v_prev, f_prev, goal, heading) -> jax.Array:
                             _forces(ch, g, f_prev)])
 
 
-def act(ch: Character, v, r, r_next, f, heading, q=None) -> jax.Array:
-    """a [da] from the velocity v^t [nv], memory r^t → r^{t+1} and forces f^t [C, 3] at
-    pose q^t [nq] (needed by the "body" frame)."""
-    g = frame(ch, heading, q).astype(v.dtype)
+def act(ch: Character, v, r, r_next, f, heading) -> jax.Array:
+    """a [da] from the velocity v^t [nv], memory r^t → r^{t+1} and forces f^t [C, 3]."""
+    g = frame(ch, heading).astype(v.dtype)
     return jnp.concatenate([_velocity(ch, g, v), (r_next - r) / ch.dt, _forces(ch, g, f)])
 
 
@@ -111,9 +100,9 @@ class Decoded(NamedTuple):
     f: jax.Array  # [C, 3] world forces, N
 
 
-def decode_action(ch: Character, a, heading, n_memory: int, q=None) -> Decoded:
-    """Inverse of `act` (same heading and pose q): the action in world conventions."""
-    g = frame(ch, heading, q).astype(a.dtype)
+def decode_action(ch: Character, a, heading, n_memory: int) -> Decoded:
+    """Inverse of `act` (same heading): the action in world conventions."""
+    g = frame(ch, heading).astype(a.dtype)
     nv = ch.nv
     dof = _root_dof(ch)
     v = a[:nv]
@@ -136,5 +125,5 @@ def window_state_action(ch: Character, window, task, first: bool):
         f_prev = f[0]
     v = configuration.difference(ch, q[cur], q[nxt]) / ch.dt
     s = observe(ch, q[cur], r[cur], v_prev, f_prev, task.goal, task.heading)
-    a = act(ch, v, r[cur], r[nxt], f[cur], task.heading, q[cur])
+    a = act(ch, v, r[cur], r[nxt], f[cur], task.heading)
     return s, a

@@ -178,7 +178,7 @@ def action_at(ch: Character, x: Trajectory, t, heading) -> jax.Array:
     """a^t [da] of trajectory x (the policy's action at step t, in the goal frame)."""
     q_t, q_n = x.q[t], x.q[t + 1]
     v = configuration.difference(ch, q_t, q_n) / ch.dt
-    return observation.act(ch, v, x.r[t], x.r[t + 1], x.f[t], heading, q_t)
+    return observation.act(ch, v, x.r[t], x.r[t + 1], x.f[t], heading)
 
 
 # --------------------------------------------------------------------------- gains

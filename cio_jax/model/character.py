@@ -82,11 +82,6 @@ class CharacterSpec:
       max_goal_elevation_deg: 3D goals only: the largest angle of a goal's direction above or
         below the horizontal (90: anywhere on the sphere; flyers 30, so that no goal lies more
         than half the goal distance below the start).
-      policy_frame: axes of the policy's sensory state and action (`observation.py`):
-        "goal" (walkers: R_z of the goal heading; 3D goals: the world's axes) or "body"
-        (3D goals only: the root body's own axes, for characters whose physics has no
-        preferred direction, e.g. a neutrally buoyant swimmer: then one trajectory teaches
-        the policy every rotated copy of itself).
       keyframe: name of the reference (standing) keyframe; `None` uses `qpos0`.
       start_pose: "reference" (the keyframe's pose, or `qpos0`: the start of every task) or
         "stand" (the standing pose nearest it, `standing.py`: contact points on the ground,
@@ -106,7 +101,6 @@ class CharacterSpec:
     friction: float = 1.0
     goal_space: GoalSpace = "horizontal"
     max_goal_elevation_deg: float = 90.0
-    policy_frame: str = "goal"
     keyframe: str | None = None
     start_pose: str = "reference"
     timestep: float = 0.05
@@ -208,11 +202,6 @@ def load_character(spec: CharacterSpec, timestep: float | None = None) -> Charac
         raise SpecError(f"max_goal_elevation_deg: must be in [0, 90] degrees, got {spec.max_goal_elevation_deg}")
     if spec.start_pose not in ("reference", "stand"):
         raise SpecError(f"start_pose: must be 'reference' or 'stand', got {spec.start_pose!r}")
-    if spec.policy_frame not in ("goal", "body"):
-        raise SpecError(f"policy_frame: must be 'goal' or 'body', got {spec.policy_frame!r}")
-    if spec.policy_frame == "body" and spec.goal_space != "3d":
-        raise SpecError("policy_frame: 'body' needs goal_space='3d' (walkers keep gravity's vertical: "
-                        "use 'goal')")
     if not spec.root_joints:
         raise SpecError("root_joints: name at least one joint (a free joint, or planar joints)")
 

@@ -47,9 +47,6 @@ SWIMMER = CharacterSpec(
     fluid_geoms=("fin_fl", "fin_fr", "fin_bl", "fin_br"),
     medium_density=1000.0,
     goal_space="3d",
-    # "body" (zero gravity: no preferred direction) is available; with it the joint method
-    # diverged at N = 48 (README), so the default stays the world's axes
-    policy_frame="goal",
 )
 
 
@@ -72,7 +69,6 @@ BIRD = CharacterSpec(
     medium_density=1.2,
     goal_space="3d",
     max_goal_elevation_deg=30.0,  # no goal more than 0.5 m below the start (the flyers' criterion)
-    policy_frame="goal",
 )
 
 SPECS: dict[str, CharacterSpec] = {

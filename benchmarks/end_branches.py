@@ -32,8 +32,7 @@ ap.add_argument("--stage-iterations", type=int, default=50)
 ap.add_argument("--epochs", type=int, default=None, help="default: the run's imitation.epochs")
 ap.add_argument("--trials", type=int, default=None, help="only the first K trials (default: all)")
 ap.add_argument("--seed", type=int, default=0)
-ap.add_argument("--test-cases", type=int, default=50)
-ap.add_argument("--eval-seed", type=int, default=1, help="cio-eval's seed: its held-out test cases")
+run_analysis.add_test_case_arguments(ap)
 args = ap.parse_args()
 cfg, setup, ecfg, state, meta = run_analysis.load(args)
 import jax  # noqa: E402
@@ -123,8 +122,7 @@ fit_s = time.perf_counter() - t0
 print(f"fit of {data.inputs.shape[0]} samples, {config.epochs} epochs: train error {err:.4f} ({fit_s:.0f} s)", flush=True)
 
 steps = 2 * T + T // 2
-cases = evaluate.make_test_cases(ch, jax.random.fold_in(jax.random.PRNGKey(args.eval_seed), 7919), args.test_cases,
-                                 steps, T, cfg.distance, cfg.max_heading_offset_deg)
+cases = run_analysis.held_out_cases(args, cfg, ch, steps, T)
 g = np.asarray(cases.goals)
 rollout = evaluate.rollout_function(ch, ocfg.policy, ecfg, nm)
 goals = np.asarray(segments.params.cost.task.goal)

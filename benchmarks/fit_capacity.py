@@ -25,8 +25,7 @@ ap.add_argument("--epochs", type=int, default=3000)
 ap.add_argument("--batch-sizes", type=int, nargs="+", default=None, help="default: the run's regression.batch_size")
 ap.add_argument("--learning-rates", type=float, nargs="+", default=None, help="default: the phase's imitation.learning_rate")
 ap.add_argument("--seed", type=int, default=0)
-ap.add_argument("--test-cases", type=int, default=50)
-ap.add_argument("--eval-seed", type=int, default=1, help="cio-eval's seed: its held-out test cases")
+run_analysis.add_test_case_arguments(ap)
 ap.add_argument("--expert", default=None, help="executions .npz (default: the run's imitation_expert.npz)")
 args = ap.parse_args()
 cfg, setup, ecfg, state, meta = run_analysis.load(args)
@@ -43,8 +42,7 @@ config = dataclasses.replace(imitation_config(cfg), epochs=args.epochs)
 segments = imitation.Segments(setup, state, ecfg, config)
 dtype = state.policy.norm.a_mean.dtype
 n = segments.own_cost.shape[0]
-cases = evaluate.make_test_cases(ch, jax.random.fold_in(jax.random.PRNGKey(args.eval_seed), 7919), args.test_cases,
-                                 2 * T, T, cfg.distance, cfg.max_heading_offset_deg)
+cases = run_analysis.held_out_cases(args, cfg, ch, 2 * T, T)
 first_goals = np.asarray(cases.goals)[:, 0]
 print(f"{n} segments, {args.epochs} epochs; held-out: {args.test_cases} first goals (cio-eval seed {args.eval_seed})")
 rows = []

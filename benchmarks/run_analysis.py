@@ -46,3 +46,19 @@ def first_segments(state, params, k: int | None):
     params = jax.tree.map(lambda ax, sub: sub if ax is None else jax.tree.map(lambda a: a[keep], sub),
                           outer.PARAM_AXES, params, is_leaf=lambda v: v is None)
     return state, params
+
+
+def add_test_case_arguments(ap: argparse.ArgumentParser) -> None:
+    """`--test-cases` and `--eval-seed`: cio-eval's held-out test cases (its seed 1 by default)."""
+    ap.add_argument("--test-cases", type=int, default=50)
+    ap.add_argument("--eval-seed", type=int, default=1, help="cio-eval's seed: its held-out test cases")
+
+
+def held_out_cases(args, cfg, ch, steps: int, switch_step: int):
+    """cio-eval's test cases of `args.eval_seed` (the same draws as `cio-eval seed=…`)."""
+    import jax
+
+    from cio_jax.evaluation import evaluate
+
+    return evaluate.make_test_cases(ch, jax.random.fold_in(jax.random.PRNGKey(args.eval_seed), 7919), args.test_cases,
+                                    steps, switch_step, cfg.distance, cfg.max_heading_offset_deg)

@@ -25,8 +25,7 @@ import numpy as np
 import run_analysis
 
 ap = run_analysis.parser(__doc__)
-ap.add_argument("--test-cases", type=int, default=50)
-ap.add_argument("--eval-seed", type=int, default=1, help="cio-eval's seed: its held-out test cases")
+run_analysis.add_test_case_arguments(ap)
 args = ap.parse_args()
 cfg, setup, ecfg, state, meta = run_analysis.load(args)
 import jax  # noqa: E402
@@ -38,8 +37,7 @@ from cio_jax.execution import execute  # noqa: E402
 ch, ocfg = setup.ch, setup.config
 T, nm = ocfg.horizon, ocfg.n_memory
 steps = 2 * T + T // 2
-cases = evaluate.make_test_cases(ch, jax.random.fold_in(jax.random.PRNGKey(args.eval_seed), 7919), args.test_cases,
-                                 steps, T, cfg.distance, cfg.max_heading_offset_deg)
+cases = run_analysis.held_out_cases(args, cfg, ch, steps, T)
 g = np.asarray(cases.goals)
 visit = jax.jit(jax.vmap(lambda s, goals, headings: execute.visited_states(
     ch, ocfg.policy, ecfg, setup.weights, state.policy, s, goals, headings)))

@@ -19,6 +19,7 @@ own policy (the trials alone), the policy acts alone:
 
     python benchmarks/end_branches.py runs/family_swimmer_t64_l4/checkpoint.msgpack
 """
+import copy
 import dataclasses
 import pathlib
 import time
@@ -43,7 +44,6 @@ from cio_jax.cio import problem as problem_lib  # noqa: E402
 from cio_jax.config.build import imitation_config  # noqa: E402
 from cio_jax.evaluation import evaluate  # noqa: E402
 from cio_jax.execution import imitation  # noqa: E402
-from cio_jax.joint import outer  # noqa: E402
 from cio_jax.joint import segments as segments_lib  # noqa: E402
 from cio_jax.joint.family import shifted  # noqa: E402
 
@@ -95,20 +95,17 @@ print(f"{n} branches from step {T - 1} in {branch_s:.0f} s: cost median {np.medi
 
 segments = imitation.Segments(setup2, state._replace(x=x, gains=state.gains[parent_rows], mu=state.mu[parent_rows]), ecfg, config)
 t0 = time.perf_counter()
-only = jnp.asarray(branch)
-full_x, full_params, full_cost = segments.x, segments.params, segments.own_cost
-segments.x = jax.tree.map(lambda a: a[only], full_x)
-segments.params = jax.tree.map(lambda ax, sub: sub if ax is None else jax.tree.map(lambda a: a[only], sub),
-                               outer.PARAM_AXES, full_params, is_leaf=lambda v: v is None)
-segments.own_cost = full_cost[branch]
-roll_b = segments.rollouts()
+branches = copy.copy(segments)  # re-planning acts on the branches only (the trials' executions are the run's)
+branches.x = jax.tree.map(lambda a: a[branch], segments.x)
+branches.params = run_analysis.param_rows(segments.params, jnp.asarray(branch))
+branches.own_cost = segments.own_cost[branch]
+roll_b = branches.rollouts()
 replan_s = time.perf_counter() - t0
 reached = evaluate.goal_distance(ch, evaluate.root_positions(ch, roll_b.q)[:, -1],
-                                 np.asarray(segments.params.cost.task.goal)) <= 0.2
+                                 np.asarray(branches.params.cost.task.goal)) <= 0.2
 print(f"re-planning acts on the branches ({replan_s:.0f} s): {int(reached.sum())}/{n} goals within 0.2 m, "
       f"{int(roll_b.kept.sum())}/{roll_b.kept.size} labels kept", flush=True)
 np.savez(pathlib.Path(args.checkpoint).parent / "end_branches_expert.npz", **roll_b._asdict())
-segments.x, segments.params, segments.own_cost = full_x, full_params, full_cost
 
 trials_ex = imitation.Rollouts(*(a[:n] for a in imitation.Rollouts(
     **dict(np.load(pathlib.Path(args.checkpoint).parent / "imitation_expert.npz")))))

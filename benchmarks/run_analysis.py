@@ -32,20 +32,27 @@ def write(args, name: str, result: dict) -> None:
     print(f"wrote {out}")
 
 
+def param_rows(params, rows):
+    """Task parameters (`outer.task_params`) restricted to the segments `rows` (the shared
+    parts, axis None in `outer.PARAM_AXES`, kept)."""
+    import jax
+
+    from cio_jax.joint import outer
+
+    return jax.tree.map(lambda ax, sub: sub if ax is None else jax.tree.map(lambda a: a[rows], sub),
+                        outer.PARAM_AXES, params, is_leaf=lambda v: v is None)
+
+
 def first_segments(state, params, k: int | None):
     """The run's state and task parameters restricted to its first k segments (all: None)."""
     import jax
     import jax.numpy as jnp
 
-    from cio_jax.joint import outer
-
     if not k:
         return state, params
     keep = jnp.arange(min(k, state.x.q.shape[0]))
     state = state._replace(x=jax.tree.map(lambda a: a[keep], state.x), gains=state.gains[keep])
-    params = jax.tree.map(lambda ax, sub: sub if ax is None else jax.tree.map(lambda a: a[keep], sub),
-                          outer.PARAM_AXES, params, is_leaf=lambda v: v is None)
-    return state, params
+    return state, param_rows(params, keep)
 
 
 def add_test_case_arguments(ap: argparse.ArgumentParser) -> None:

@@ -60,7 +60,7 @@ def test_solve_family_is_the_warm_started_sequence(hopper):
     w = CostWeights()
     got = goal_family.solve_family(prob, ch, task, w, stages=2, iterations=2, root_iterations=3, polish=1)
     # by hand: the forward goal at the median distance from rest, then two turns from it
-    start = goal_family.start_roots(ch, np.asarray(task.q_init))
+    start = np.asarray(tasks.root_positions(ch, task.q_init))
     goal0 = start + 0.3 * np.array([1.0, 0, 0])
     heading0 = np.zeros(3)
     root = goal_family.turned(jax.tree.map(lambda a: a[:1], task), start[:1], goal0[:1], heading0[:1], 0.0)

@@ -30,16 +30,11 @@ from cio_jax import solver
 from cio_jax.checks import at_least
 from cio_jax.cio import problem as problem_lib
 from cio_jax.cio.costs import CostWeights, TaskData
-from cio_jax.model import physics
+from cio_jax.cio.tasks import root_positions
 from cio_jax.model.character import Character
 from cio_jax.model.trajectory import Trajectory
 
 FORWARD = (1.0, 0.0, 0.0)  # the characters' forward axis in their reference pose (+x)
-
-
-def start_roots(ch: Character, q_init) -> np.ndarray:
-    """Root positions [N, 3] of the start poses q_init [N, nq]."""
-    return np.asarray(jax.vmap(lambda q: physics.forward_kinematics(ch, q).xpos[ch.root_body])(jnp.asarray(q_init)))
 
 
 def turned(tasks: TaskData, start: np.ndarray, goal0: np.ndarray, heading0: np.ndarray, s: float) -> TaskData:
@@ -68,7 +63,7 @@ def solve_toward(problem: solver.BandedLeastSquares, ch: Character, tasks: TaskD
     [N]) to its own in `stages` steps; `on_stage(s, state)` after each (progress)."""
     at_least("stages", stages, 1)
     at_least("iterations", iterations, 1)
-    start = start_roots(ch, tasks.q_init)
+    start = np.asarray(root_positions(ch, tasks.q_init))
     goal0, heading0 = np.asarray(goal0, float), np.asarray(heading0, float)
     x = x0
     for s in range(1, stages + 1):
@@ -92,7 +87,7 @@ def solve_family(problem: solver.BandedLeastSquares, ch: Character, tasks: TaskD
     if not (np.allclose(q0, q0[:1]) and np.allclose(v0, v0[:1])):
         raise ValueError("tasks: solve_family needs tasks that share one start (q_init, v_init); "
                          "use solve_toward for tasks with their own start trajectories")
-    start = start_roots(ch, q0[:1])[0]
+    start = np.asarray(root_positions(ch, q0[:1]))[0]
     d0 = np.asarray(root_direction, float)
     d0 = d0 / np.linalg.norm(d0)
     radius = float(np.median(np.linalg.norm(np.asarray(tasks.goal) - start, axis=1)))

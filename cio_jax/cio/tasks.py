@@ -13,6 +13,7 @@ import numpy as np
 
 from cio_jax.checks import at_least
 from cio_jax.cio.costs import TaskData
+from cio_jax.model import physics
 from cio_jax.model.character import Character
 
 
@@ -74,6 +75,11 @@ def goal_directions(ch: Character, key, n: int) -> tuple[jax.Array, jax.Array]:
     az = jax.random.uniform(k_az, (n,), minval=-jnp.pi, maxval=jnp.pi)
     r = jnp.sqrt(1.0 - z**2)
     return jnp.stack([r * jnp.cos(az), r * jnp.sin(az), z], axis=1), jnp.zeros(n)
+
+
+def root_positions(ch: Character, q) -> jax.Array:
+    """Root body positions [K, 3] of poses q [K, nq] (traceable: goals inside jit use it)."""
+    return jax.vmap(lambda qq: physics.forward_kinematics(ch, qq).xpos[ch.root_body])(jnp.asarray(q))
 
 
 def root_position(ch: Character, q) -> np.ndarray:

@@ -28,6 +28,7 @@ from cio_jax.checks import at_least
 from cio_jax.cio import problem as problem_lib
 from cio_jax.cio.costs import CostWeights, TaskData
 from cio_jax.cio.tasks import goal_directions
+from cio_jax.cio.tasks import root_positions as root_positions_of_poses
 from cio_jax.execution import execute
 from cio_jax.execution.hard_physics import MAX_SPEED
 from cio_jax.model import physics, quaternion
@@ -62,7 +63,7 @@ def make_test_cases(ch: Character, key, n_rollouts: int, steps: int, switch_step
         turn = np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], 1)
         q[:, free + 3:free + 7] = np.asarray(jax.vmap(quaternion.mul)(jnp.asarray(turn),
                                                                               jnp.asarray(q[:, free + 3:free + 7])))
-    start = np.asarray(jax.vmap(lambda qq: physics.forward_kinematics(ch, qq).xpos[ch.root_body])(jnp.asarray(q)))
+    start = np.asarray(root_positions_of_poses(ch, q))
     d1, th1 = _direction(ch, keys[2], n_rollouts)
     d2, th2 = _direction(ch, keys[3], n_rollouts)
     off = np.deg2rad(max_heading_offset_deg)

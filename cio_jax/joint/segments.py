@@ -24,7 +24,7 @@ import numpy as np
 from cio_jax.checks import at_least
 from cio_jax.cio import costs, tasks
 from cio_jax.joint.coupling import PolicyTask
-from cio_jax.model import configuration, physics
+from cio_jax.model import configuration
 from cio_jax.model.character import Character
 from cio_jax.model.trajectory import Trajectory
 
@@ -79,7 +79,7 @@ def trajectory_state(ch: Character, x: Trajectory, p, j):
 def goals_from(ch: Character, offset, q0):
     """Goals [K, 3] at `offset` [K, 3] from the root of the start poses q0 [K, nq]
     (walkers: at the start's height)."""
-    start = jax.vmap(lambda q: physics.forward_kinematics(ch, q).xpos[ch.root_body])(q0)
+    start = tasks.root_positions(ch, q0)
     goal = start + offset.astype(start.dtype)
     return goal.at[:, 2].set(start[:, 2]) if ch.spec.goal_space == "horizontal" else goal
 

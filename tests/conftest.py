@@ -60,14 +60,14 @@ def hopper():
 
 
 # Cold seconds per file (pytest --durations=0, empty compilation cache, two workers; docs/experiments.md
-# §30). `make test` hands files to its two workers in this order, the longest first
+# §34). `make test` hands files to its two workers in this order, the longest first
 # (--no-loadscope-reorder), so that neither finishes with a long file still to run.
 COLD_SECONDS = {
-    "test_gains.py": 172, "test_outer.py": 133, "test_replanning.py": 97, "test_solver.py": 58,
-    "test_play.py": 55, "test_execute.py": 40, "test_mjx_execution.py": 33, "test_banded.py": 30,
-    "test_rnea_derivatives.py": 29, "test_physics.py": 28, "test_policy.py": 23, "test_evaluate.py": 21,
-    "test_cast.py": 21, "test_regression.py": 18, "test_checkpoint.py": 17, "test_rigid_body.py": 17,
-    "test_hard_physics.py": 17,
+    "test_gains.py": 121, "test_outer.py": 102, "test_solver.py": 58, "test_replanning.py": 113,
+    "test_execute.py": 36, "test_banded.py": 36, "test_rnea_derivatives.py": 33, "test_physics.py": 32,
+    "test_play.py": 28, "test_mjx_execution.py": 25, "test_hard_physics.py": 25, "test_policy.py": 22,
+    "test_cast.py": 17, "test_rigid_body.py": 14, "test_regression.py": 14, "test_third_party.py": 11,
+    "test_standing.py": 10,
 }
 
 

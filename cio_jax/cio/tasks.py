@@ -7,6 +7,8 @@ in a uniformly random direction on the sphere; heading unused (0).
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -77,8 +79,10 @@ def goal_directions(ch: Character, key, n: int) -> tuple[jax.Array, jax.Array]:
     return jnp.stack([r * jnp.cos(az), r * jnp.sin(az), z], axis=1), jnp.zeros(n)
 
 
+@functools.partial(jax.jit, static_argnums=0)
 def root_positions(ch: Character, q) -> jax.Array:
-    """Root body positions [K, 3] of poses q [K, nq] (traceable: goals inside jit use it)."""
+    """Root body positions [K, 3] of poses q [K, nq] (traceable: goals inside jit use it).
+    Jitted: run eagerly, the kinematics would dispatch (and compile) op by op, ~7 s."""
     return jax.vmap(lambda qq: physics.forward_kinematics(ch, qq).xpos[ch.root_body])(jnp.asarray(q))
 
 

@@ -10,6 +10,7 @@ the median distance there). Train error and fit time beside them.
 
     python benchmarks/fit_capacity.py runs/imit_swimmer_t64/checkpoint.msgpack --sizes 3x250 4x500 --epochs 1500
     python benchmarks/fit_capacity.py runs/imit_swimmer_t64_l4/checkpoint.msgpack --sizes 4x250 --segments 8 16 32 64
+    python benchmarks/fit_capacity.py runs/t128_l6/checkpoint.msgpack --sizes 6x250 --save runs/t128_l6/fits
 """
 import dataclasses
 import pathlib
@@ -27,6 +28,8 @@ ap.add_argument("--learning-rates", type=float, nargs="+", default=None, help="d
 ap.add_argument("--seed", type=int, default=0)
 run_analysis.add_test_case_arguments(ap)
 ap.add_argument("--expert", default=None, help="executions .npz (default: the run's imitation_expert.npz)")
+ap.add_argument("--save", default=None, help="folder: each fit as <folder>/<size>_k<K>/checkpoint.msgpack, the run's "
+                "state with this policy and its config's network size (for second_leg.py, cio-eval)")
 args = ap.parse_args()
 cfg, setup, ecfg, state, meta = run_analysis.load(args)
 import jax  # noqa: E402
@@ -35,6 +38,7 @@ import jax.numpy as jnp  # noqa: E402
 from cio_jax.config.build import imitation_config  # noqa: E402
 from cio_jax.evaluation import evaluate  # noqa: E402
 from cio_jax.execution import imitation  # noqa: E402
+from cio_jax.joint import checkpoint, regression  # noqa: E402
 
 ch, T = setup.ch, setup.config.horizon
 expert = imitation.Rollouts(**dict(np.load(args.expert or pathlib.Path(args.checkpoint).parent / "imitation_expert.npz")))
@@ -76,6 +80,12 @@ for size in args.sizes:
                    held_out_first_goal_reached=float(np.mean(held <= 0.2)),
                    held_out_first_goal_distance_median=evaluate.finite_median(held), fit_s=fit_s)
         rows.append(row)
+        if args.save:
+            saved = dict(meta, config={**meta["config"], "policy": {**meta["config"]["policy"], "layers": layers,
+                                                                  "hidden": hidden}})
+            fitted = state._replace(policy=pol, opt_state=regression.optimizer(setup.config.regression).init(pol.net))
+            row["checkpoint"] = str(checkpoint.save(pathlib.Path(args.save) / f"{size}_k{k}" / "checkpoint.msgpack",
+                                                    fitted, saved))
         print(f"{size:8s} {k:4d} segments  batch {batch:4d}  step {lr:.0e}  {row['adam_steps']:7d} Adam steps  "
               f"train err {err:.4f}  own goals {row['within_0_2m']:2d}/{k}  "
               f"median {row['final_distance_median']:.3f} m  held-out first goals "

@@ -10,7 +10,8 @@ the median distance there). Train error and fit time beside them.
 
     python benchmarks/fit_capacity.py runs/imit_swimmer_t64/checkpoint.msgpack --sizes 3x250 4x500 --epochs 1500
     python benchmarks/fit_capacity.py runs/imit_swimmer_t64_l4/checkpoint.msgpack --sizes 4x250 --segments 8 16 32 64
-    python benchmarks/fit_capacity.py runs/t128_l6/checkpoint.msgpack --sizes 6x250 --save runs/t128_l6/fits
+    python benchmarks/fit_capacity.py runs/t128_setup/checkpoint.msgpack --expert runs/t128_setup/goal_family_expert.npz \
+        --sizes 6x250 --segments 128 --save runs/t128_setup/fits     # then second_leg.py on fits/6x250_k128
 """
 import dataclasses
 import pathlib

@@ -59,11 +59,11 @@ def hopper():
     return load_character(HOPPER)
 
 
-# Cold seconds per file (pytest --durations=0, empty compilation cache, two workers; docs/experiments.md
-# §34). `make test` hands files to its two workers in this order, the longest first
+# Cold seconds per file (pytest --durations, empty compilation cache, two workers; docs/experiments.md
+# §34's runs). `make test` hands files to its two workers in this order, the longest first
 # (--no-loadscope-reorder), so that neither finishes with a long file still to run.
 COLD_SECONDS = {
-    "test_gains.py": 121, "test_outer.py": 102, "test_solver.py": 58, "test_replanning.py": 113,
+    "test_gains.py": 121, "test_replanning.py": 105, "test_outer.py": 102, "test_solver.py": 58,
     "test_execute.py": 36, "test_banded.py": 36, "test_rnea_derivatives.py": 33, "test_physics.py": 32,
     "test_play.py": 28, "test_mjx_execution.py": 25, "test_hard_physics.py": 25, "test_policy.py": 22,
     "test_cast.py": 17, "test_rigid_body.py": 14, "test_regression.py": 14, "test_third_party.py": 11,

@@ -81,9 +81,11 @@ def goal_directions(ch: Character, key, n: int) -> tuple[jax.Array, jax.Array]:
 
 @functools.partial(jax.jit, static_argnums=0)
 def root_positions(ch: Character, q) -> jax.Array:
-    """Root body positions [K, 3] of poses q [K, nq] (traceable: goals inside jit use it).
+    """Root body positions [..., 3] of poses q [..., nq] (traceable: goals inside jit use it).
     Jitted: run eagerly, the kinematics would dispatch (and compile) op by op, ~7 s."""
-    return jax.vmap(lambda qq: physics.forward_kinematics(ch, qq).xpos[ch.root_body])(jnp.asarray(q))
+    q = jnp.asarray(q)
+    flat = jax.vmap(lambda qq: physics.forward_kinematics(ch, qq).xpos[ch.root_body])(q.reshape(-1, q.shape[-1]))
+    return flat.reshape(*q.shape[:-1], 3)
 
 
 def root_position(ch: Character, q) -> np.ndarray:

@@ -17,7 +17,6 @@ over joints and steps (rad).
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
@@ -26,12 +25,12 @@ import numpy as np
 
 from cio_jax.checks import at_least
 from cio_jax.cio import problem as problem_lib
+from cio_jax.cio import tasks as cio_tasks
 from cio_jax.cio.costs import CostWeights, TaskData
 from cio_jax.cio.tasks import goal_directions
-from cio_jax.cio.tasks import root_positions as root_positions_of_poses
 from cio_jax.execution import execute
 from cio_jax.execution.hard_physics import MAX_SPEED
-from cio_jax.model import physics, quaternion
+from cio_jax.model import quaternion
 from cio_jax.model.character import Character
 from cio_jax.model.trajectory import Trajectory
 
@@ -63,7 +62,7 @@ def make_test_cases(ch: Character, key, n_rollouts: int, steps: int, switch_step
         turn = np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], 1)
         q[:, free + 3:free + 7] = np.asarray(jax.vmap(quaternion.mul)(jnp.asarray(turn),
                                                                               jnp.asarray(q[:, free + 3:free + 7])))
-    start = np.asarray(root_positions_of_poses(ch, q))
+    start = root_positions(ch, q)
     d1, th1 = _direction(ch, keys[2], n_rollouts)
     d2, th2 = _direction(ch, keys[3], n_rollouts)
     off = np.deg2rad(max_heading_offset_deg)
@@ -79,14 +78,9 @@ def make_test_cases(ch: Character, key, n_rollouts: int, steps: int, switch_step
     return TestCases(jnp.asarray(q), jnp.asarray(goals), jnp.asarray(headings), switch_step)
 
 
-@functools.lru_cache(maxsize=8)
-def _root_position_fn(ch: Character):
-    return jax.jit(jax.vmap(jax.vmap(lambda qq: physics.forward_kinematics(ch, qq).xpos[ch.root_body])))
-
-
 def root_positions(ch: Character, q) -> np.ndarray:
-    """Root body positions [R, K, 3] of poses q [R, K, nq] (one jitted function per character)."""
-    return np.asarray(_root_position_fn(ch)(q))
+    """Root body positions [R, K, 3] of poses q [R, K, nq] (`cio.tasks.root_positions`)."""
+    return np.asarray(cio_tasks.root_positions(ch, q))
 
 
 class RolloutMetrics(NamedTuple):

@@ -94,10 +94,18 @@ class Segments:
     def rollouts(self, pconfig: policy_lib.PolicyConfig | None = None,
                  pol: policy_lib.Policy | None = None) -> Rollouts:
         """Re-planning acting (no policy), or the policy acting with coupled re-plans labelling."""
-        roll = self._expert(self.x, self.params, pconfig, pol)
-        labels, cost = np.asarray(roll.labels), np.asarray(roll.cost)
+        return self.labelled(self.mpc_rollouts(pconfig, pol))
+
+    def mpc_rollouts(self, pconfig: policy_lib.PolicyConfig | None = None,
+                     pol: policy_lib.Policy | None = None) -> mpc.MPCRollout:
+        """`rollouts`' executions with every re-plan's own cost [N, T], nothing dropped yet."""
+        return self._expert(self.x, self.params, pconfig, pol)
+
+    def labelled(self, roll: mpc.MPCRollout) -> Rollouts:
+        """The rollouts with the labels that are data marked `kept`: finite, and the re-plan's
+        cost within `max_cost_ratio` × X̄'s own (+1)."""
+        labels, cost, states = np.asarray(roll.labels), np.asarray(roll.cost), np.asarray(roll.states)
         kept = np.isfinite(cost) & (cost <= self.config.max_cost_ratio * self.own_cost[:, None] + 1.0)
-        states = np.asarray(roll.states)
         kept &= np.all(np.isfinite(labels), axis=-1) & np.all(np.isfinite(states), axis=-1)
         return Rollouts(q=np.asarray(roll.q), states=states, labels=labels, kept=kept)
 

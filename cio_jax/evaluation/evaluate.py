@@ -27,7 +27,6 @@ from cio_jax.checks import at_least
 from cio_jax.cio import problem as problem_lib
 from cio_jax.cio import tasks as cio_tasks
 from cio_jax.cio.costs import CostWeights, TaskData
-from cio_jax.cio.tasks import goal_directions
 from cio_jax.execution import execute
 from cio_jax.execution.hard_physics import MAX_SPEED
 from cio_jax.model import quaternion
@@ -43,7 +42,7 @@ class TestCases(NamedTuple):
 
 
 def _direction(ch: Character, key, n):
-    return goal_directions(ch, jax.random.split(key)[0], n)
+    return cio_tasks.goal_directions(ch, jax.random.split(key)[0], n)
 
 
 def make_test_cases(ch: Character, key, n_rollouts: int, steps: int, switch_step: int,
@@ -79,7 +78,7 @@ def make_test_cases(ch: Character, key, n_rollouts: int, steps: int, switch_step
 
 
 def root_positions(ch: Character, q) -> np.ndarray:
-    """Root body positions [R, K, 3] of poses q [R, K, nq] (`cio.tasks.root_positions`)."""
+    """Root body positions [..., 3] of poses q [..., nq], as numpy (`cio.tasks.root_positions`)."""
     return np.asarray(cio_tasks.root_positions(ch, q))
 
 

@@ -110,8 +110,11 @@ def cholesky(a: BandedMatrix) -> BandedCholesky:
         L[k, k-d] = (A[k, k-d] − Σ_{e=d+1..b} L[k, k-e] L[k-d, k-e]ᵀ) L[k-d, k-d]^{-T}
         L[k, k]   = chol(A[k, k] − Σ_{e=1..b} L[k, k-e] L[k, k-e]ᵀ)
 
-    The scan carries the previous `b` block rows of `L`, initialised with identity
-    diagonal blocks and zero off-diagonal blocks; together with the zeroed
+    The scan carries, of the previous `b` block rows of `L`, their off-diagonal blocks
+    and the inverses of their diagonal blocks (so `L[k, k-d]` is a product,
+    `acc L[k-d, k-d]⁻ᵀ`, and each diagonal block is factored and inverted once, by matrix
+    products: `_cholesky_and_inverse`), initialised with zero off-diagonal blocks and
+    identity inverses; together with the zeroed
     out-of-matrix blocks of `A` this makes the first `b` rows need no special case
     (their out-of-matrix blocks of `L` come out exactly zero).
 
@@ -130,31 +133,31 @@ def cholesky(a: BandedMatrix) -> BandedCholesky:
     K, bp1, n, _ = blocks.shape
     b = bp1 - 1
     dtype = blocks.dtype
+    eye, zero = jnp.eye(n, dtype=dtype), jnp.zeros((n, n), dtype)
 
-    # prev[j] is block row k-1-j of L: prev[j, e] = L[k-1-j, k-1-j-e].
-    init_row = jnp.zeros((bp1, n, n), dtype).at[0].set(jnp.eye(n, dtype=dtype))
-    init = jnp.broadcast_to(init_row, (b, bp1, n, n))
+    # off[j][e-1] = L[k-1-j, k-1-j-e], inv[j] = L[k-1-j, k-1-j]⁻¹ (j = 0 … b-1, e = 1 … b):
+    # tuples of blocks, not stacked arrays, so no row is copied into a stack per step.
+    if b == 0:
+        return BandedCholesky(jax.vmap(dense_cholesky)(blocks[:, 0])[:, None])
+    init = (tuple(tuple(zero for _ in range(b)) for _ in range(b)), tuple(eye for _ in range(b)))
 
-    def step(prev, a_row):
-        # a_row[d] = A[k, k-d]
+    def step(carry, a_row):
+        off, inv = carry
         row = [None] * bp1  # row[d] = L[k, k-d]
         for d in range(b, 0, -1):
-            prev_row = prev[d - 1]  # block row k-d: prev_row[e'] = L[k-d, k-d-e']
             acc = a_row[d]
             for e in range(d + 1, bp1):
-                acc = acc - row[e] @ prev_row[e - d].T
-            # X = acc L[k-d,k-d]^{-T}  <=>  L[k-d,k-d] Xᵀ = accᵀ
-            row[d] = triangular_solve(prev_row[0], acc.T).T
+                acc = acc - row[e] @ off[d - 1][e - d - 1].T  # L[k, k-e] L[k-d, k-e]ᵀ
+            row[d] = acc @ inv[d - 1].T
         acc = a_row[0]
         for e in range(1, bp1):
             acc = acc - row[e] @ row[e].T
-        row[0] = dense_cholesky(acc)
-        row = jnp.stack(row)
-        new_prev = jnp.concatenate([row[None], prev], axis=0)[:b]
-        return new_prev, row
+        row[0], inv_k = _cholesky_and_inverse(acc)
+        carry = ((tuple(row[1:]),) + off[:-1], (inv_k,) + inv[:-1])
+        return carry, tuple(row)
 
-    _, l_blocks = lax.scan(step, init, blocks)
-    return BandedCholesky(l_blocks)
+    _, rows = lax.scan(step, init, blocks)
+    return BandedCholesky(jnp.stack(rows, axis=1))
 
 
 @jax.jit
@@ -334,9 +337,8 @@ def inverse_band(l: BandedCholesky) -> BandedMatrix:
     K, bp1, n, _ = blocks.shape
     b = bp1 - 1
     dtype = blocks.dtype
-    eye = jnp.eye(n, dtype=dtype)
     if b == 0:
-        inv = jax.vmap(lambda d: triangular_solve(d, eye))(blocks[:, 0])
+        inv = jax.vmap(triangular_inverse)(blocks[:, 0])
         return BandedMatrix(jnp.einsum("kji,kjl->kil", inv, inv)[:, None])
     # below[i, p] = L[i+1+p, i] (zero past the last row)
     padded = jnp.concatenate([blocks, jnp.zeros((b,) + blocks.shape[1:], dtype)], axis=0)
@@ -345,8 +347,8 @@ def inverse_band(l: BandedCholesky) -> BandedMatrix:
     def step(window, inputs):
         diag, g = inputs  # L[i, i] [n, n], L[i+1+p, i] [b, n, n]
         # U[q] = Z[i, i+1+q] = −L_ii^{-T} Σ_p g[p]ᵀ W[p, q]
-        # one triangular solve per row (L_ii⁻¹), the rest are products
-        inv_diag = triangular_solve(diag, eye)
+        # one triangular inverse per row (L_ii⁻¹, by halves), the rest are products
+        inv_diag = triangular_inverse(diag)
         sums = jnp.einsum("pji,pqjk->qik", g, window)
         upper = -jnp.einsum("ji,qjk->qik", inv_diag, sums)
         rhs = inv_diag - jnp.einsum("pji,pkj->ik", g, upper)
@@ -373,11 +375,8 @@ _LEAF = 8  # dense pieces of at most this size are unrolled column by column
 
 def dense_cholesky(a) -> jax.Array:
     """Lower Cholesky factor L of a symmetric positive-definite a [m, m] (a = L Lᵀ), in
-    plain XLA ops, recursively by halves:
-
-        L₁₁ = chol(a₁₁),   L₂₁ = a₂₁ L₁₁⁻ᵀ,   L₂₂ = chol(a₂₂ − L₂₁ L₂₁ᵀ),
-
-    down to pieces of `_LEAF` columns, unrolled. NaNs where a is not positive definite, as
+    plain XLA ops, recursively by halves (`_cholesky_and_inverse`; the inverse it also
+    forms is dead code here and removed by XLA). NaNs where a is not positive definite, as
     for `jnp.linalg.cholesky`.
 
     Not `jnp.linalg.cholesky`: jaxlib 0.10's batched CPU potrf kernel splits its batch over
@@ -386,6 +385,16 @@ def dense_cholesky(a) -> jax.Array:
     calls in one program) deadlock a 2-thread pool. By halves, the biped's banded
     factorisation (41 blocks of 42 × 42, 16 tasks a device) runs about 1.5× faster than
     with a `fori_loop` over columns."""
+    return _cholesky_and_inverse(a)[0]
+
+
+def _cholesky_and_inverse(a) -> tuple[jax.Array, jax.Array]:
+    """(L, L⁻¹) for a symmetric positive-definite a [m, m], by halves:
+
+        L₁₁ = chol(a₁₁),   L₂₁ = a₂₁ L₁₁⁻ᵀ,   L₂₂ = chol(a₂₂ − L₂₁ L₂₁ᵀ),
+        (L⁻¹)₂₁ = −L₂₂⁻¹ L₂₁ L₁₁⁻¹
+
+    down to pieces of `_LEAF` columns, unrolled: all matrix products, no loop."""
     m = a.shape[-1]
     if m <= _LEAF:
         cols = []
@@ -393,13 +402,34 @@ def dense_cholesky(a) -> jax.Array:
             col = a[:, j] - sum((cols[k] * cols[k][j] for k in range(j)), jnp.zeros_like(a[:, j]))
             d = jnp.sqrt(col[j])
             cols.append(jnp.where(jnp.arange(m) >= j, col / d, 0.0))
-        return jnp.stack(cols, axis=1)
+        l = jnp.stack(cols, axis=1)
+        return l, triangular_inverse(l)
     h = m // 2
-    l11 = dense_cholesky(a[:h, :h])
-    l21 = triangular_solve(l11, a[h:, :h].T).T
-    l22 = dense_cholesky(a[h:, h:] - l21 @ l21.T)
-    top = jnp.concatenate([l11, jnp.zeros((h, m - h), a.dtype)], axis=1)
-    return jnp.concatenate([top, jnp.concatenate([l21, l22], axis=1)], axis=0)
+    l11, m11 = _cholesky_and_inverse(a[:h, :h])
+    l21 = a[h:, :h] @ m11.T
+    l22, m22 = _cholesky_and_inverse(a[h:, h:] - l21 @ l21.T)
+    return _lower_from_quarters(l11, l21, l22), _lower_from_quarters(m11, -m22 @ (l21 @ m11), m22)
+
+
+def triangular_inverse(l) -> jax.Array:
+    """L⁻¹ of a lower-triangular L [m, m], by halves ((L⁻¹)₂₁ = −L₂₂⁻¹ L₂₁ L₁₁⁻¹) down to
+    `_LEAF` rows of unrolled substitution: matrix products, no loop."""
+    m = l.shape[-1]
+    if m <= _LEAF:
+        eye = jnp.eye(m, dtype=l.dtype)
+        rows = []
+        for i in range(m):
+            r = eye[i] - sum((l[i, k] * rows[k] for k in range(i)), jnp.zeros(m, l.dtype))
+            rows.append(r / l[i, i])
+        return jnp.stack(rows, axis=0)
+    h = m // 2
+    m11, m22 = triangular_inverse(l[:h, :h]), triangular_inverse(l[h:, h:])
+    return _lower_from_quarters(m11, -m22 @ (l[h:, :h] @ m11), m22)
+
+
+def _lower_from_quarters(q11, q21, q22) -> jax.Array:
+    top = jnp.concatenate([q11, jnp.zeros((q11.shape[0], q22.shape[1]), q11.dtype)], axis=1)
+    return jnp.concatenate([top, jnp.concatenate([q21, q22], axis=1)], axis=0)
 
 
 def triangular_solve(l, b, transpose: bool = False) -> jax.Array:

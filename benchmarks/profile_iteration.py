@@ -14,7 +14,10 @@ solver is (`devices.over_tasks`), compile time apart, median of `--repeats` call
     iterate          the whole iteration (`solver.iterate`: 1 to 3 trials)
 
 and `trials_mean`: how many damping trials the iteration ran (the batch runs a trial while
-any of its tasks is still rejected). Writes `<out>/profile_iteration_<character>.json`.
+any of its tasks is still rejected). With `--against-baseline`, the whole iteration at the
+profiled state also with `banded_factor.cholesky_by_solves` (the factorisation before
+carried inverses) in place of `banded.cholesky`, the two called in turn `--repeats` × 2
+times (medians). Writes `<out>/profile_iteration_<character>.json`.
 
     python benchmarks/profile_iteration.py --character biped --tasks 32
     CIO_JAX_HOST_DEVICES=2 python benchmarks/profile_iteration.py ...   # split over 2 host devices
@@ -37,6 +40,8 @@ def main():
     ap.add_argument("--warmup", type=int, default=10, help="LM iterations before the profile")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", default="benchmarks/results")
+    ap.add_argument("--against-baseline", action="store_true",
+                    help="also time the iteration with the baseline factorisation, interleaved")
     args = ap.parse_args()
 
     import cio_jax  # noqa: F401  (XLA flags: host devices) before JAX starts
@@ -125,10 +130,42 @@ def main():
     }
     for row in rows.values():
         row["fraction_of_iterate"] = row["median_s"] / rows["iterate"]["median_s"]
+    if args.against_baseline:
+        out["against_baseline"] = _against_baseline(prob, problem, banded, state, task_data, weights, one,
+                                                    2 * args.repeats)
     path = pathlib.Path(args.out) / f"profile_iteration_{args.character}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps({k: v for k, v in out.items() if k != "pieces"}, indent=2))
+
+
+def _against_baseline(prob, problem, banded, state, task_data, weights, one, rounds):
+    """Medians (ms) of the iteration at `state` with `banded.cholesky` and with the baseline
+    factorisation, compiled apart and called in turn."""
+    import statistics
+    import time
+
+    import jax
+    from banded_factor import cholesky_by_solves
+
+    head = banded.cholesky
+    compiled = {}
+    for name, factor in (("head", head), ("baseline", cholesky_by_solves)):
+        banded.cholesky = factor  # read when the iteration is traced, just below
+        try:
+            compiled[name] = jax.jit(problem.batched_iterate(prob)).lower(state, task_data, weights, one).compile()
+        finally:
+            banded.cholesky = head
+    times = {name: [] for name in compiled}
+    for _ in range(rounds):
+        for name, fn in compiled.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(state, task_data, weights, one))
+            times[name].append(time.perf_counter() - t0)
+    result = {f"iterate_{name}_ms": 1e3 * statistics.median(ts) for name, ts in times.items()}
+    print(f"iterate, interleaved × {rounds}: HEAD {result['iterate_head_ms']:.1f} ms, "
+          f"baseline factorisation {result['iterate_baseline_ms']:.1f} ms", flush=True)
+    return result
 
 
 if __name__ == "__main__":

@@ -1,0 +1,97 @@
+"""How often a walker's policy falls on its own training segments when their starts are
+perturbed a little: the fall rate over many executions instead of one per segment
+(issue 27 item 5).
+
+A run's bar counts falls over its 16 training segments, one deterministic execution each,
+so one segment more or less is 6 % of it. Here each segment's T = 1 execution by the
+policy alone (as `imitation.Segments.policy_executions`) starts from its own start with
+the root's horizontal velocity changed by σ m/s in a random direction, `--seeds` draws per
+σ (σ = 0: the unperturbed executions, the run's own count). Per σ: falls (root below
+`--fall-ratio` × standing height at any step) and segments within 0.2 m of the goal, with
+Wilson 95 % intervals over the N × seeds executions, and the falls per segment.
+
+    python benchmarks/fall_spread.py runs/biped_def/checkpoint.msgpack
+"""
+
+from __future__ import annotations
+
+import math
+
+import run_analysis  # benchmarks/: shared checkpoint loading and JSON output
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a proportion k / n."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def main():
+    ap = run_analysis.parser(__doc__)
+    ap.add_argument("--sigmas", type=float, nargs="+", default=[0.0, 0.05, 0.1, 0.2, 0.3],
+                    help="root horizontal velocity perturbations, m/s")
+    ap.add_argument("--seeds", type=int, default=8, help="perturbed executions per segment and σ")
+    ap.add_argument("--fall-ratio", type=float, default=0.7)
+    ap.add_argument("--success-radius", type=float, default=0.2)
+    args = ap.parse_args()
+    _, setup, ecfg, state, _ = run_analysis.load(args)
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from cio_jax.evaluation import evaluate
+    from cio_jax.execution import execute
+    from cio_jax.joint import outer
+
+    ch, pconfig = setup.ch, setup.config.policy
+    if ch.spec.goal_space != "horizontal":
+        raise SystemExit(f"{ch.name}: only walkers fall (goal_space 'horizontal'), this one is {ch.spec.goal_space!r}")
+    if len(ch.root_dofs) < 6:
+        raise SystemExit(f"{ch.name}: needs a free root joint (6 root dofs) to perturb its velocity")
+    params = outer.task_params(setup, state, jax.random.PRNGKey(0), setup.config.alpha)
+    x, T = state.x, state.x.q.shape[1] - 1
+    horizontal = np.asarray(ch.root_dofs)[:2]  # the free joint's linear x, y velocity
+
+    def one(xi, p, kick):
+        v = p.ptask.v_prev.at[horizontal].add(kick)
+        start = execute.ExecState(q=xi.q[0], v_prev=v, f_prev=p.ptask.f_prev, r=xi.r[0])
+        task = p.cost.task
+        return execute.rollout(ch, pconfig, ecfg, setup.weights, state.policy, start,
+                               jnp.tile(task.goal, (T, 1)), jnp.full((T,), task.heading)).q
+
+    over_segments = jax.vmap(one, in_axes=(0, outer.PARAM_AXES, 0))
+    run = jax.jit(jax.vmap(over_segments, in_axes=(None, None, 0)))  # [seeds, N, S, nq]
+    n = x.q.shape[0]
+    goals = np.asarray(params.cost.task.goal)
+    rows = []
+    for i, sigma in enumerate(args.sigmas):
+        seeds = 1 if sigma == 0 else args.seeds
+        angle = jax.random.uniform(jax.random.fold_in(jax.random.PRNGKey(0), i), (seeds, n), minval=0, maxval=2 * np.pi)
+        kicks = sigma * jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1).astype(x.q.dtype)
+        q = np.asarray(run(x, params, kicks))
+        root = np.asarray(evaluate.root_positions(ch, jnp.asarray(q)))  # [seeds, N, S, 3]
+        fell = (root[..., 2].min(axis=-1) / ch.standing_height) < args.fall_ratio  # [seeds, N]
+        dist = np.linalg.norm(root[:, :, -1, :2] - goals[None, :, :2], axis=-1)
+        reached = dist <= args.success_radius  # as cio-eval's success: a fall may still end there
+        total = seeds * n
+        row = {"sigma": sigma, "executions": total, "falls": int(fell.sum()), "reached": int(reached.sum()),
+               "fall_rate": float(fell.mean()), "fall_rate_95": wilson(int(fell.sum()), total),
+               "reached_rate": float(reached.mean()), "reached_rate_95": wilson(int(reached.sum()), total),
+               "median_final_distance": float(np.median(dist)),
+               "falls_per_segment": fell.sum(axis=0).tolist()}
+        rows.append(row)
+        lo, hi = row["fall_rate_95"]
+        print(f"σ = {sigma:.2f} m/s: falls {row['falls']:3d} / {total} = {row['fall_rate']:.3f} "
+              f"[{lo:.3f}, {hi:.3f}], within {args.success_radius} m {row['reached']:3d} / {total}, "
+              f"median distance {row['median_final_distance']:.3f} m, falls per segment {row['falls_per_segment']}",
+              flush=True)
+    run_analysis.write(args, "fall_spread.json", {"checkpoint": args.checkpoint, "seeds": args.seeds,
+                                                  "fall_ratio": args.fall_ratio, "rows": rows})
+
+
+if __name__ == "__main__":
+    main()

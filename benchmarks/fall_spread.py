@@ -10,7 +10,13 @@ the root's horizontal velocity changed by σ m/s in a random direction, `--seeds
 `--fall-ratio` × standing height at any step) and segments within 0.2 m of the goal, with
 Wilson 95 % intervals over the N × seeds executions, and the falls per segment.
 
+`--actor replanning`: re-planning acts instead of the policy (`mpc.mpc_rollout`, the rest
+of the segment re-optimised at every control step with `--iterations` LM iterations, as
+the imitation phase's expert): the upper bound of feedback, i.e. whether the labels
+exist that would hold these starts (minutes per 16 rollouts).
+
     python benchmarks/fall_spread.py runs/biped_def/checkpoint.msgpack
+    python benchmarks/fall_spread.py runs/biped_def/checkpoint.msgpack --actor replanning --seeds 1 --sigmas 0.05 0.1 0.3
 """
 
 from __future__ import annotations
@@ -37,6 +43,8 @@ def main():
     ap.add_argument("--seeds", type=int, default=8, help="perturbed executions per segment and σ")
     ap.add_argument("--fall-ratio", type=float, default=0.7)
     ap.add_argument("--success-radius", type=float, default=0.2)
+    ap.add_argument("--actor", choices=("policy", "replanning"), default="policy")
+    ap.add_argument("--iterations", type=int, default=10, help="LM iterations per re-plan (--actor replanning)")
     args = ap.parse_args()
     _, setup, ecfg, state, _ = run_analysis.load(args)
     import jax
@@ -44,8 +52,8 @@ def main():
     import numpy as np
 
     from cio_jax.evaluation import evaluate
-    from cio_jax.execution import execute
-    from cio_jax.joint import outer
+    from cio_jax.execution import execute, mpc
+    from cio_jax.joint import outer, replanning
 
     ch, pconfig = setup.ch, setup.config.policy
     if ch.spec.goal_space != "horizontal":
@@ -56,8 +64,13 @@ def main():
     x, T = state.x, state.x.q.shape[1] - 1
     horizontal = np.asarray(ch.root_dofs)[:2]  # the free joint's linear x, y velocity
 
+    pinned, _ = replanning.make_problem(ch, setup.config.horizon, setup.config.n_memory)
+
     def one(xi, p, kick):
         v = p.ptask.v_prev.at[horizontal].add(kick)
+        if args.actor == "replanning":  # the start velocity, as the execution and the re-plans both read it
+            p = p._replace(ptask=p.ptask._replace(v_prev=v))
+            return mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, args.iterations).q
         start = execute.ExecState(q=xi.q[0], v_prev=v, f_prev=p.ptask.f_prev, r=xi.r[0])
         task = p.cost.task
         return execute.rollout(ch, pconfig, ecfg, setup.weights, state.policy, start,
@@ -89,8 +102,9 @@ def main():
               f"[{lo:.3f}, {hi:.3f}], within {args.success_radius} m {row['reached']:3d} / {total}, "
               f"median distance {row['median_final_distance']:.3f} m, falls per segment {row['falls_per_segment']}",
               flush=True)
-    run_analysis.write(args, "fall_spread.json", {"checkpoint": args.checkpoint, "seeds": args.seeds,
-                                                  "fall_ratio": args.fall_ratio, "rows": rows})
+    name = "fall_spread.json" if args.actor == "policy" else "fall_spread_replanning.json"
+    run_analysis.write(args, name, {"checkpoint": args.checkpoint, "actor": args.actor, "seeds": args.seeds,
+                                    "iterations": args.iterations, "fall_ratio": args.fall_ratio, "rows": rows})
 
 
 if __name__ == "__main__":

@@ -196,3 +196,35 @@ def test_spd_solve_matches_numpy():
     a = a @ a.T + 0.5 * np.eye(9)
     b = rng.standard_normal((9, 4))
     np.testing.assert_allclose(banded.spd_solve(jnp.asarray(a), jnp.asarray(b)), np.linalg.solve(a, b), **TOL)
+
+
+@pytest.mark.parametrize("m", [5, 8, 13, 42])  # below, at and above the unrolled leaf (8): the halves recursion
+def test_dense_cholesky_and_inverses_match_numpy(m):
+    """`dense_cholesky`, `triangular_inverse` and the factor-with-inverse the banded
+    factorisation carries, against numpy (1e-10; the matrix's condition number is O(10))."""
+    rng = np.random.default_rng(m)
+    x = rng.standard_normal((m, m))
+    a = x @ x.T / m + np.eye(m)
+    l_ref = np.linalg.cholesky(a)
+    l, l_inv = banded._cholesky_and_inverse(jnp.asarray(a))
+    np.testing.assert_allclose(banded.dense_cholesky(jnp.asarray(a)), l_ref, **TOL)
+    np.testing.assert_allclose(l, l_ref, **TOL)
+    np.testing.assert_allclose(l_inv, np.linalg.inv(l_ref), **TOL)
+    np.testing.assert_allclose(banded.triangular_inverse(jnp.asarray(l_ref)), np.linalg.inv(l_ref), **TOL)
+
+
+def test_banded_cholesky_with_blocks_above_the_leaf():
+    """The banded factor at blocks wider than the unrolled leaf (n = 21, b = 2, as the
+    biped's band with n = 42), against the dense Cholesky (1e-10)."""
+    K, b, n = 5, 2, 21
+    rng = np.random.default_rng(11)
+    dense = np.zeros((K * n, K * n))
+    for k in range(K):
+        for j in range(max(0, k - b), k + 1):
+            block = 0.1 * rng.standard_normal((n, n))
+            dense[k * n:(k + 1) * n, j * n:(j + 1) * n] = block
+    dense = dense @ dense.T + np.eye(K * n)
+    a = jnp.asarray(_lower_blocks_from_dense(dense, K, 2 * b, n))  # L Lᵀ of a band-b L has band 2b
+    l = banded.cholesky(banded.BandedMatrix(a))
+    np.testing.assert_allclose(_dense_from_lower_blocks(np.asarray(l.blocks), symmetric=False),
+                               np.linalg.cholesky(dense), **TOL)

@@ -375,8 +375,9 @@ _LEAF = 8  # dense pieces of at most this size are unrolled column by column
 
 def dense_cholesky(a) -> jax.Array:
     """Lower Cholesky factor L of a symmetric positive-definite a [m, m] (a = L Lᵀ), in
-    plain XLA ops, recursively by halves (`_cholesky_and_inverse`; the inverse it also
-    forms is dead code here and removed by XLA). NaNs where a is not positive definite, as
+    plain XLA ops, recursively by halves (`_cholesky_and_inverse`: each L₂₁ from the
+    inverse of its L₁₁; the inverse of the whole factor is dead code here, removed by
+    XLA). NaNs where a is not positive definite, as
     for `jnp.linalg.cholesky`.
 
     Not `jnp.linalg.cholesky`: jaxlib 0.10's batched CPU potrf kernel splits its batch over

@@ -36,6 +36,87 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
+def kicked_runner(setup, ecfg, state, actor: str = "policy", iterations: int = 10, policy=None):
+    """jit(vmap over draws of vmap over segments) of (x, params, kicks [draws, N, 2]) → the
+    rollouts: the policy alone (`policy`, default the run's) in the T = 1 execution, or
+    re-planning acting (`mpc.MPCRollout`), from starts whose root horizontal velocity is
+    changed by the kicks."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from cio_jax.execution import execute, mpc
+    from cio_jax.joint import outer, replanning
+
+    ch, pconfig = setup.ch, setup.config.policy
+    if ch.spec.goal_space != "horizontal":
+        raise SystemExit(f"{ch.name}: only walkers fall (goal_space 'horizontal'), this one is {ch.spec.goal_space!r}")
+    if len(ch.root_dofs) < 6:
+        raise SystemExit(f"{ch.name}: needs a free root joint (6 root dofs) to perturb its velocity")
+    pol = state.policy if policy is None else policy
+    horizontal = np.asarray(ch.root_dofs)[:2]  # the free joint's linear x, y velocity
+    pinned, _ = replanning.make_problem(ch, setup.config.horizon, setup.config.n_memory)
+    T = state.x.q.shape[1] - 1
+
+    def one(xi, p, kick):
+        v = p.ptask.v_prev.at[horizontal].add(kick)
+        if actor == "replanning":  # the start velocity, as the execution and the re-plans both read it
+            p = p._replace(ptask=p.ptask._replace(v_prev=v))
+            return mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, iterations)
+        start = execute.ExecState(q=xi.q[0], v_prev=v, f_prev=p.ptask.f_prev, r=xi.r[0])
+        task = p.cost.task
+        return execute.rollout(ch, pconfig, ecfg, setup.weights, pol, start,
+                               jnp.tile(task.goal, (T, 1)), jnp.full((T,), task.heading)).q
+
+    return jax.jit(jax.vmap(jax.vmap(one, in_axes=(0, outer.PARAM_AXES, 0)), in_axes=(None, None, 0)))
+
+
+def random_kicks(key, sigma: float, draws: int, n: int, dtype):
+    """[draws, N, 2]: σ m/s in uniformly random horizontal directions."""
+    import jax
+    import jax.numpy as jnp
+
+    angle = jax.random.uniform(key, (draws, n), minval=0, maxval=2 * jnp.pi)
+    return sigma * jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1).astype(dtype)
+
+
+def spread(setup, ecfg, state, params, sigmas, seeds: int, fall_ratio: float = 0.7, success_radius: float = 0.2,
+           actor: str = "policy", iterations: int = 10, policy=None, label: str = "") -> list[dict]:
+    """One row per σ: falls and goals reached over the N × seeds kicked executions."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from cio_jax.evaluation import evaluate
+
+    ch, x = setup.ch, state.x
+    run = kicked_runner(setup, ecfg, state, actor, iterations, policy)
+    n = x.q.shape[0]
+    goals = np.asarray(params.cost.task.goal)
+    rows = []
+    for i, sigma in enumerate(sigmas):
+        draws = 1 if sigma == 0 else seeds
+        out = run(x, params, random_kicks(jax.random.fold_in(jax.random.PRNGKey(0), i), sigma, draws, n, x.q.dtype))
+        q = np.asarray(out if actor == "policy" else out.q)
+        root = np.asarray(evaluate.root_positions(ch, jnp.asarray(q)))  # [draws, N, S, 3]
+        fell = (root[..., 2].min(axis=-1) / ch.standing_height) < fall_ratio  # [draws, N]
+        dist = np.linalg.norm(root[:, :, -1, :2] - goals[None, :, :2], axis=-1)
+        reached = dist <= success_radius  # as cio-eval's success: a fall may still end there
+        total = draws * n
+        row = {"sigma": sigma, "executions": total, "falls": int(fell.sum()), "reached": int(reached.sum()),
+               "fall_rate": float(fell.mean()), "fall_rate_95": wilson(int(fell.sum()), total),
+               "reached_rate": float(reached.mean()), "reached_rate_95": wilson(int(reached.sum()), total),
+               "median_final_distance": float(np.median(dist)),
+               "falls_per_segment": fell.sum(axis=0).tolist()}
+        rows.append(row)
+        lo, hi = row["fall_rate_95"]
+        print(f"{label}σ = {sigma:.2f} m/s: falls {row['falls']:3d} / {total} = {row['fall_rate']:.3f} "
+              f"[{lo:.3f}, {hi:.3f}], within {success_radius} m {row['reached']:3d} / {total}, "
+              f"median distance {row['median_final_distance']:.3f} m, falls per segment {row['falls_per_segment']}",
+              flush=True)
+    return rows
+
+
 def main():
     ap = run_analysis.parser(__doc__)
     ap.add_argument("--sigmas", type=float, nargs="+", default=[0.0, 0.05, 0.1, 0.2, 0.3],
@@ -48,60 +129,12 @@ def main():
     args = ap.parse_args()
     _, setup, ecfg, state, _ = run_analysis.load(args)
     import jax
-    import jax.numpy as jnp
-    import numpy as np
 
-    from cio_jax.evaluation import evaluate
-    from cio_jax.execution import execute, mpc
-    from cio_jax.joint import outer, replanning
+    from cio_jax.joint import outer
 
-    ch, pconfig = setup.ch, setup.config.policy
-    if ch.spec.goal_space != "horizontal":
-        raise SystemExit(f"{ch.name}: only walkers fall (goal_space 'horizontal'), this one is {ch.spec.goal_space!r}")
-    if len(ch.root_dofs) < 6:
-        raise SystemExit(f"{ch.name}: needs a free root joint (6 root dofs) to perturb its velocity")
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), setup.config.alpha)
-    x, T = state.x, state.x.q.shape[1] - 1
-    horizontal = np.asarray(ch.root_dofs)[:2]  # the free joint's linear x, y velocity
-
-    pinned, _ = replanning.make_problem(ch, setup.config.horizon, setup.config.n_memory)
-
-    def one(xi, p, kick):
-        v = p.ptask.v_prev.at[horizontal].add(kick)
-        if args.actor == "replanning":  # the start velocity, as the execution and the re-plans both read it
-            p = p._replace(ptask=p.ptask._replace(v_prev=v))
-            return mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, args.iterations).q
-        start = execute.ExecState(q=xi.q[0], v_prev=v, f_prev=p.ptask.f_prev, r=xi.r[0])
-        task = p.cost.task
-        return execute.rollout(ch, pconfig, ecfg, setup.weights, state.policy, start,
-                               jnp.tile(task.goal, (T, 1)), jnp.full((T,), task.heading)).q
-
-    over_segments = jax.vmap(one, in_axes=(0, outer.PARAM_AXES, 0))
-    run = jax.jit(jax.vmap(over_segments, in_axes=(None, None, 0)))  # [seeds, N, S, nq]
-    n = x.q.shape[0]
-    goals = np.asarray(params.cost.task.goal)
-    rows = []
-    for i, sigma in enumerate(args.sigmas):
-        seeds = 1 if sigma == 0 else args.seeds
-        angle = jax.random.uniform(jax.random.fold_in(jax.random.PRNGKey(0), i), (seeds, n), minval=0, maxval=2 * np.pi)
-        kicks = sigma * jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1).astype(x.q.dtype)
-        q = np.asarray(run(x, params, kicks))
-        root = np.asarray(evaluate.root_positions(ch, jnp.asarray(q)))  # [seeds, N, S, 3]
-        fell = (root[..., 2].min(axis=-1) / ch.standing_height) < args.fall_ratio  # [seeds, N]
-        dist = np.linalg.norm(root[:, :, -1, :2] - goals[None, :, :2], axis=-1)
-        reached = dist <= args.success_radius  # as cio-eval's success: a fall may still end there
-        total = seeds * n
-        row = {"sigma": sigma, "executions": total, "falls": int(fell.sum()), "reached": int(reached.sum()),
-               "fall_rate": float(fell.mean()), "fall_rate_95": wilson(int(fell.sum()), total),
-               "reached_rate": float(reached.mean()), "reached_rate_95": wilson(int(reached.sum()), total),
-               "median_final_distance": float(np.median(dist)),
-               "falls_per_segment": fell.sum(axis=0).tolist()}
-        rows.append(row)
-        lo, hi = row["fall_rate_95"]
-        print(f"σ = {sigma:.2f} m/s: falls {row['falls']:3d} / {total} = {row['fall_rate']:.3f} "
-              f"[{lo:.3f}, {hi:.3f}], within {args.success_radius} m {row['reached']:3d} / {total}, "
-              f"median distance {row['median_final_distance']:.3f} m, falls per segment {row['falls_per_segment']}",
-              flush=True)
+    rows = spread(setup, ecfg, state, params, args.sigmas, args.seeds, args.fall_ratio, args.success_radius,
+                  args.actor, args.iterations)
     name = "fall_spread.json" if args.actor == "policy" else "fall_spread_replanning.json"
     run_analysis.write(args, name, {"checkpoint": args.checkpoint, "actor": args.actor, "seeds": args.seeds,
                                     "iterations": args.iterations, "fall_ratio": args.fall_ratio, "rows": rows})

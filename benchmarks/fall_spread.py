@@ -4,7 +4,7 @@ perturbed a little: the fall rate over many executions instead of one per segmen
 
 A run's bar counts falls over its 16 training segments, one deterministic execution each,
 so one segment more or less is 6 % of it. Here each segment's T = 1 execution by the
-policy alone (as `imitation.Segments.policy_executions`) starts from its own start with
+policy alone (`imitation.policy_alone`, as `Segments.policy_executions`) starts from its own start with
 the root's horizontal velocity changed by σ m/s in a random direction, `--seeds` draws per
 σ (σ = 0: the unperturbed executions, the run's own count). Per σ: falls (root below
 `--fall-ratio` × standing height at any step) and segments within 0.2 m of the goal, with
@@ -42,13 +42,12 @@ def kicked_runner(setup, ecfg, state, actor: str = "policy", iterations: int = 1
     re-planning acting (`mpc.MPCRollout`), from starts whose root horizontal velocity is
     changed by the kicks."""
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
-    from cio_jax.execution import execute, mpc
+    from cio_jax.execution import imitation, mpc
     from cio_jax.joint import outer, replanning
 
-    ch, pconfig = setup.ch, setup.config.policy
+    ch = setup.ch
     if ch.spec.goal_space != "horizontal":
         raise SystemExit(f"{ch.name}: only walkers fall (goal_space 'horizontal'), this one is {ch.spec.goal_space!r}")
     if len(ch.root_dofs) < 6:
@@ -56,17 +55,13 @@ def kicked_runner(setup, ecfg, state, actor: str = "policy", iterations: int = 1
     pol = state.policy if policy is None else policy
     horizontal = np.asarray(ch.root_dofs)[:2]  # the free joint's linear x, y velocity
     pinned, _ = replanning.make_problem(ch, setup.config.horizon, setup.config.n_memory)
-    T = state.x.q.shape[1] - 1
 
     def one(xi, p, kick):
-        v = p.ptask.v_prev.at[horizontal].add(kick)
-        if actor == "replanning":  # the start velocity, as the execution and the re-plans both read it
-            p = p._replace(ptask=p.ptask._replace(v_prev=v))
+        # the start velocity, as the execution (and the re-plans) read it
+        p = p._replace(ptask=p.ptask._replace(v_prev=p.ptask.v_prev.at[horizontal].add(kick)))
+        if actor == "replanning":
             return mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, iterations)
-        start = execute.ExecState(q=xi.q[0], v_prev=v, f_prev=p.ptask.f_prev, r=xi.r[0])
-        task = p.cost.task
-        return execute.rollout(ch, pconfig, ecfg, setup.weights, pol, start,
-                               jnp.tile(task.goal, (T, 1)), jnp.full((T,), task.heading)).q
+        return imitation.policy_alone(setup, ecfg, xi, p, setup.config.policy, pol)
 
     return jax.jit(jax.vmap(jax.vmap(one, in_axes=(0, outer.PARAM_AXES, 0)), in_axes=(None, None, 0)))
 

@@ -46,7 +46,7 @@ def main():
 
     from cio_jax.config.build import imitation_config
     from cio_jax.execution import imitation
-    from cio_jax.joint import outer, regression
+    from cio_jax.joint import regression
 
     icfg = imitation_config(cfg)
     seg = imitation.Segments(setup, state, ecfg, icfg)
@@ -77,7 +77,6 @@ def main():
         layers, hidden = (int(v) for v in args.size.lower().split("x"))
         pconfig = dataclasses.replace(setup.config.policy, layers=layers, hidden=hidden)
         setup = dataclasses.replace(setup, config=dataclasses.replace(setup.config, policy=pconfig))
-    params = outer.task_params(setup, state, jax.random.PRNGKey(0), setup.config.alpha)
     dtype = state.policy.norm.a_mean.dtype
     size = f"{setup.config.policy.layers}x{setup.config.policy.hidden}"
     result = {"checkpoint": args.checkpoint, "sigma": args.sigma, "draws": args.draws, "size": size, "fits": []}
@@ -88,7 +87,7 @@ def main():
         pol, err = imitation.fit(setup, icfg, pol, data, k_fit)
         print(f"{name}, {size}: {data.inputs.shape[0]} samples, {icfg.epochs} epochs, train error {err:.4f}, "
               f"{time.perf_counter() - t0:.0f} s", flush=True)
-        rows = fall_spread.spread(setup, ecfg, state, params, args.eval_sigmas, args.eval_seeds, policy=pol,
+        rows = fall_spread.spread(setup, ecfg, state, seg.params, args.eval_sigmas, args.eval_seeds, policy=pol,
                                   label=f"  {name}: ")
         result["fits"].append({"data": name, "samples": int(data.inputs.shape[0]), "train_error": err, "rows": rows})
     run_analysis.write(args, "tube_cloning.json" if args.size is None else f"tube_cloning_{size}.json", result)

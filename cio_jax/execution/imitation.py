@@ -110,14 +110,21 @@ class Segments:
         return Rollouts(q=np.asarray(roll.q), states=states, labels=labels, kept=kept)
 
     def _alone_one(self, xi, p, pconfig, pol):
-        start = execute.ExecState(q=xi.q[0], v_prev=p.ptask.v_prev, f_prev=p.ptask.f_prev, r=xi.r[0])
-        T, task = xi.q.shape[0] - 1, p.cost.task
-        return execute.rollout(self.setup.ch, pconfig, self.econfig, self.setup.weights, pol, start,
-                               jnp.tile(task.goal, (T, 1)), jnp.full((T,), task.heading)).q
+        return policy_alone(self.setup, self.econfig, xi, p, pconfig, pol)
 
     def policy_executions(self, pconfig: policy_lib.PolicyConfig, pol: policy_lib.Policy) -> np.ndarray:
         """The policy alone on every segment (T = 1 execution, no re-plans): poses [N, S, nq]."""
         return np.asarray(self._alone(self.x, self.params, pconfig, pol))
+
+
+def policy_alone(setup: outer.Setup, econfig: execute.ExecConfig, xi, p, pconfig: policy_lib.PolicyConfig,
+                 pol: policy_lib.Policy) -> jax.Array:
+    """One segment driven by the policy alone (T = 1 execution, no re-plans) from its start
+    (X̄'s first pose, the task's incoming velocity and forces): poses [S, nq]."""
+    start = execute.ExecState(q=xi.q[0], v_prev=p.ptask.v_prev, f_prev=p.ptask.f_prev, r=xi.r[0])
+    T, task = xi.q.shape[0] - 1, p.cost.task
+    return execute.rollout(setup.ch, pconfig, econfig, setup.weights, pol, start,
+                           jnp.tile(task.goal, (T, 1)), jnp.full((T,), task.heading)).q
 
 
 def samples(roll: Rollouts) -> regression.Samples:

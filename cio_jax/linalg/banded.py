@@ -137,8 +137,6 @@ def cholesky(a: BandedMatrix) -> BandedCholesky:
 
     # off[j][e-1] = L[k-1-j, k-1-j-e], inv[j] = L[k-1-j, k-1-j]⁻¹ (j = 0 … b-1, e = 1 … b):
     # tuples of blocks, not stacked arrays, so no row is copied into a stack per step.
-    if b == 0:
-        return BandedCholesky(jax.vmap(dense_cholesky)(blocks[:, 0])[:, None])
     init = (tuple(tuple(zero for _ in range(b)) for _ in range(b)), tuple(eye for _ in range(b)))
 
     def step(carry, a_row):
@@ -153,7 +151,7 @@ def cholesky(a: BandedMatrix) -> BandedCholesky:
         for e in range(1, bp1):
             acc = acc - row[e] @ row[e].T
         row[0], inv_k = _cholesky_and_inverse(acc)
-        carry = ((tuple(row[1:]),) + off[:-1], (inv_k,) + inv[:-1])
+        carry = (((tuple(row[1:]),) + off)[:b], ((inv_k,) + inv)[:b])
         return carry, tuple(row)
 
     _, rows = lax.scan(step, init, blocks)

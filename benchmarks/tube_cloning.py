@@ -14,11 +14,18 @@ asks whether the network learns it when it is there:
    ones;
 3. each drives the segments alone at the σ of `--eval-sigmas` (`fall_spread.spread`).
 
-`--size LxH`: networks of L hidden layers of H units instead of the run's. The kicked
-samples are cached next to the checkpoint (`tube_expert_<σ>x<draws>.npz`).
+`--perturb actions` (DART, Laskey et al. 2017): instead of kicked starts, re-planning's
+executed action is perturbed at every step by Gaussian noise whose per-component std is
+`--noise` × the clone's own residual RMS on its training data, so the expert's labels are
+its corrections of an execution that errs as the learner does, all along the segment.
+
+`--size LxH`: networks of L hidden layers of H units instead of the run's. The perturbed
+samples are cached next to the checkpoint (`tube_expert_<σ>x<draws>.npz`,
+`dart_expert_<noise>x<draws>_<size>.npz`).
 
     python benchmarks/tube_cloning.py runs/biped_def/checkpoint.msgpack
     python benchmarks/tube_cloning.py runs/biped_def/checkpoint.msgpack --size 6x250
+    python benchmarks/tube_cloning.py runs/biped_def/checkpoint.msgpack --size 6x250 --perturb actions --noise 1
 """
 
 from __future__ import annotations
@@ -29,13 +36,58 @@ import fall_spread
 import run_analysis  # benchmarks/: shared checkpoint loading and JSON output
 
 
+def noisy_runner(setup, ecfg, iterations: int):
+    """jit(vmap over draws of vmap over segments) of (x, params, noise [draws, N, T, da]) →
+    re-planning's rollouts (`mpc.MPCRollout`) with the noise added to every executed action."""
+    import jax
+
+    from cio_jax.execution import mpc
+    from cio_jax.joint import outer, replanning
+
+    pinned, _ = replanning.make_problem(setup.ch, setup.config.horizon, setup.config.n_memory)
+
+    def one(xi, p, noise):
+        return mpc.mpc_rollout(pinned, setup.ch, ecfg, setup.weights, xi, p, iterations, action_noise=noise)
+
+    return jax.jit(jax.vmap(jax.vmap(one, in_axes=(0, outer.PARAM_AXES, 0)), in_axes=(None, None, 0)))
+
+
+def reconverged(setup, state, iterations: int):
+    """The run's state with X̄ replaced by `iterations` LM iterations of each segment's
+    re-planning problem pinned at its start (so the expert's first re-plan is at its fixed
+    point; X̄ itself was optimised with the coupling to the joint method's policy)."""
+    import jax
+
+    from cio_jax import solver
+    from cio_jax.joint import outer, replanning
+
+    pinned, _ = replanning.make_problem(setup.ch, setup.config.horizon, setup.config.n_memory)
+    params = outer.task_params(setup, state, jax.random.PRNGKey(0), setup.config.alpha)
+
+    def one(xi, p):
+        pin = replanning.pin_params(p, xi, 0)
+        st = replanning.replan(pinned, xi, pin, 0, iterations)
+        return st.x, solver.cost(pinned, xi, pin), st.cost
+
+    x, before, after = jax.jit(jax.vmap(one, in_axes=(0, outer.PARAM_AXES)))(state.x, params)
+    print(f"X̄ re-converged by {iterations} LM iterations: re-planning cost median {float(jax.numpy.median(before)):.3f}"
+          f" → {float(jax.numpy.median(after)):.3f}", flush=True)
+    return state._replace(x=x)
+
+
 def main():
     ap = run_analysis.parser(__doc__)
+    ap.add_argument("--perturb", choices=("kick", "actions"), default="kick",
+                    help="kick: the starts' root velocity by --sigma; actions: every executed action by --noise")
     ap.add_argument("--sigma", type=float, default=0.1, help="m/s, the kicks of the extra expert executions")
-    ap.add_argument("--draws", type=int, default=4, help="kicked expert executions per segment")
+    ap.add_argument("--noise", type=float, default=1.0,
+                    help="--perturb actions: per-component std, in units of the clone's own residual RMS")
+    ap.add_argument("--draws", type=int, default=4, help="perturbed expert executions per segment")
     ap.add_argument("--eval-sigmas", type=float, nargs="+", default=[0.0, 0.05, 0.1])
     ap.add_argument("--eval-seeds", type=int, default=8)
     ap.add_argument("--size", default=None, help="LxH: hidden layers x units of the fitted networks (default: the run's)")
+    ap.add_argument("--reconverge", type=int, default=0,
+                    help="K > 0: X̄ first replaced by K LM iterations of its own re-planning problem from its start")
     args = ap.parse_args()
     cfg, setup, ecfg, state, _ = run_analysis.load(args)
     import dataclasses
@@ -46,51 +98,80 @@ def main():
 
     from cio_jax.config.build import imitation_config
     from cio_jax.execution import imitation
+    from cio_jax.joint import policy as policy_lib
     from cio_jax.joint import regression
 
     icfg = imitation_config(cfg)
+    tag = f"_rc{args.reconverge}" if args.reconverge else ""
+    if args.reconverge:
+        state = reconverged(setup, state, args.reconverge)
     seg = imitation.Segments(setup, state, ecfg, icfg)
-    cache = pathlib.Path(args.checkpoint).parent / "imitation_expert.npz"
-    expert = imitation.Rollouts(**dict(np.load(cache))) if cache.exists() else seg.rollouts()
-    base = imitation.samples(expert)
-
-    tube_cache = pathlib.Path(args.checkpoint).parent / f"tube_expert_{args.sigma}x{args.draws}.npz"
-    if tube_cache.exists():
-        kicked = regression.Samples(**dict(np.load(tube_cache)))
+    cache = pathlib.Path(args.checkpoint).parent / f"imitation_expert{tag}.npz"
+    if cache.exists():
+        expert = imitation.Rollouts(**dict(np.load(cache)))
     else:
         t0 = time.perf_counter()
-        run = fall_spread.kicked_runner(setup, ecfg, state, "replanning", icfg.iterations)
-        kicks = fall_spread.random_kicks(jax.random.PRNGKey(123), args.sigma, args.draws, state.x.q.shape[0],
-                                         state.x.q.dtype)
-        raw = run(state.x, seg.params, kicks)  # MPCRollout, leaves [draws, N, ...]
-        parts = [imitation.samples(seg.labelled(jax.tree.map(lambda a, d=d: a[d], raw))) for d in range(args.draws)]
-        kicked = regression.Samples(np.concatenate([k.inputs for k in parts]), np.concatenate([k.targets for k in parts]))
-        np.savez(tube_cache, **kicked._asdict())
-        print(f"re-planning from {args.draws} × {state.x.q.shape[0]} kicked starts: "
-              f"{kicked.inputs.shape[0]} samples kept, {time.perf_counter() - t0:.0f} s", flush=True)
-    datasets = {
-        "unperturbed expert (the phase's clone)": base,
-        f"+ {args.draws} kicked starts at {args.sigma} m/s": regression.Samples(
-            np.concatenate([base.inputs, kicked.inputs]), np.concatenate([base.targets, kicked.targets])),
-    }
+        expert = seg.rollouts()
+        if args.reconverge:
+            np.savez(cache, **expert._asdict())
+        print(f"re-planning acts from the unperturbed starts: {int(expert.kept.sum())} samples kept, "
+              f"{time.perf_counter() - t0:.0f} s", flush=True)
+    base = imitation.samples(expert)
     if args.size:
         layers, hidden = (int(v) for v in args.size.lower().split("x"))
         pconfig = dataclasses.replace(setup.config.policy, layers=layers, hidden=hidden)
-        setup = dataclasses.replace(setup, config=dataclasses.replace(setup.config, policy=pconfig))
+        fit_setup = dataclasses.replace(setup, config=dataclasses.replace(setup.config, policy=pconfig))
+    else:
+        fit_setup = setup
     dtype = state.policy.norm.a_mean.dtype
-    size = f"{setup.config.policy.layers}x{setup.config.policy.hidden}"
-    result = {"checkpoint": args.checkpoint, "sigma": args.sigma, "draws": args.draws, "size": size, "fits": []}
-    for name, data in datasets.items():
+    size = f"{fit_setup.config.policy.layers}x{fit_setup.config.policy.hidden}"
+    result = {"checkpoint": args.checkpoint, "perturb": args.perturb, "sigma": args.sigma, "noise": args.noise,
+              "draws": args.draws, "size": size, "fits": []}
+
+    def fit_and_spread(name, data):
         t0 = time.perf_counter()
         k_init, k_fit = jax.random.split(jax.random.PRNGKey(7))
-        pol = imitation.new_policy(setup.config.policy, data, k_init, dtype)
-        pol, err = imitation.fit(setup, icfg, pol, data, k_fit)
+        pol = imitation.new_policy(fit_setup.config.policy, data, k_init, dtype)
+        pol, err = imitation.fit(fit_setup, icfg, pol, data, k_fit)
         print(f"{name}, {size}: {data.inputs.shape[0]} samples, {icfg.epochs} epochs, train error {err:.4f}, "
               f"{time.perf_counter() - t0:.0f} s", flush=True)
-        rows = fall_spread.spread(setup, ecfg, state, seg.params, args.eval_sigmas, args.eval_seeds, policy=pol,
+        rows = fall_spread.spread(fit_setup, ecfg, state, seg.params, args.eval_sigmas, args.eval_seeds, policy=pol,
                                   label=f"  {name}: ")
         result["fits"].append({"data": name, "samples": int(data.inputs.shape[0]), "train_error": err, "rows": rows})
-    run_analysis.write(args, "tube_cloning.json" if args.size is None else f"tube_cloning_{size}.json", result)
+        return pol
+
+    clone = fit_and_spread("unperturbed expert (the phase's clone)", base)
+    N, T = state.x.q.shape[0], state.x.q.shape[1] - 1
+    if args.perturb == "kick":
+        tube_cache = pathlib.Path(args.checkpoint).parent / f"tube_expert_{args.sigma}x{args.draws}{tag}.npz"
+        what = f"{args.draws} kicked starts at {args.sigma} m/s"
+    else:
+        tube_cache = pathlib.Path(args.checkpoint).parent / f"dart_expert_{args.noise}x{args.draws}_{size}{tag}.npz"
+        what = f"{args.draws} executions with action noise {args.noise} × the clone's residual"
+    if tube_cache.exists():
+        tube = regression.Samples(**dict(np.load(tube_cache)))
+    else:
+        t0 = time.perf_counter()
+        if args.perturb == "kick":
+            run = fall_spread.kicked_runner(setup, ecfg, state, "replanning", icfg.iterations)
+            raw = run(state.x, seg.params, fall_spread.random_kicks(jax.random.PRNGKey(123), args.sigma, args.draws,
+                                                                    N, state.x.q.dtype))
+        else:  # DART: noise of the size of the learner's own error, per action component
+            pred = jax.vmap(lambda s: policy_lib.apply(fit_setup.config.policy, clone, s))(base.inputs)
+            residual_rms = np.sqrt(np.mean((np.asarray(base.targets) - np.asarray(pred)) ** 2, axis=0))
+            result["residual_rms"] = residual_rms.tolist()
+            noise = args.noise * residual_rms * jax.random.normal(
+                jax.random.PRNGKey(123), (args.draws, N, T, residual_rms.shape[0]), state.x.q.dtype)
+            raw = noisy_runner(setup, ecfg, icfg.iterations)(state.x, seg.params, noise)
+        parts = [imitation.samples(seg.labelled(jax.tree.map(lambda a, d=d: a[d], raw))) for d in range(args.draws)]
+        tube = regression.Samples(np.concatenate([k.inputs for k in parts]), np.concatenate([k.targets for k in parts]))
+        np.savez(tube_cache, **tube._asdict())
+        print(f"re-planning, {what}: {tube.inputs.shape[0]} samples kept, {time.perf_counter() - t0:.0f} s",
+              flush=True)
+    fit_and_spread(f"+ {what}", regression.Samples(np.concatenate([base.inputs, tube.inputs]),
+                                                     np.concatenate([base.targets, tube.targets])))
+    stem = ("tube_cloning" if args.perturb == "kick" else f"dart_cloning_{args.noise}") + tag
+    run_analysis.write(args, f"{stem}.json" if args.size is None else f"{stem}_{size}.json", result)
 
 
 if __name__ == "__main__":

@@ -82,7 +82,9 @@ def main():
     ap.add_argument("--sigma", type=float, default=0.1, help="m/s, the kicks of the extra expert executions")
     ap.add_argument("--noise", type=float, default=1.0,
                     help="--perturb actions: per-component std, in units of the clone's own residual RMS")
-    ap.add_argument("--draws", type=int, default=4, help="perturbed expert executions per segment")
+    ap.add_argument("--draws", type=int, default=4, help="perturbed expert executions per segment (0: the clone only)")
+    ap.add_argument("--iterations", type=int, default=None,
+                    help="LM iterations of the expert's re-plans (default: the run's imitation.iterations)")
     ap.add_argument("--eval-sigmas", type=float, nargs="+", default=[0.0, 0.05, 0.1])
     ap.add_argument("--eval-seeds", type=int, default=8)
     ap.add_argument("--size", default=None, help="LxH: hidden layers x units of the fitted networks (default: the run's)")
@@ -103,6 +105,9 @@ def main():
 
     icfg = imitation_config(cfg)
     tag = f"_rc{args.reconverge}" if args.reconverge else ""
+    if args.iterations is not None and args.iterations != icfg.iterations:
+        icfg = dataclasses.replace(icfg, iterations=args.iterations)
+        tag += f"_it{args.iterations}"
     if args.reconverge:
         state = reconverged(setup, state, args.reconverge)
     seg = imitation.Segments(setup, state, ecfg, icfg)
@@ -112,7 +117,7 @@ def main():
     else:
         t0 = time.perf_counter()
         expert = seg.rollouts()
-        if args.reconverge:
+        if tag:
             np.savez(cache, **expert._asdict())
         print(f"re-planning acts from the unperturbed starts: {int(expert.kept.sum())} samples kept, "
               f"{time.perf_counter() - t0:.0f} s", flush=True)
@@ -141,6 +146,10 @@ def main():
         return pol
 
     clone = fit_and_spread("unperturbed expert (the phase's clone)", base)
+    stem = ("tube_cloning" if args.perturb == "kick" else f"dart_cloning_{args.noise}") + tag
+    out_name = f"{stem}.json" if args.size is None else f"{stem}_{size}.json"
+    if args.draws == 0:
+        return run_analysis.write(args, out_name, result)
     N, T = state.x.q.shape[0], state.x.q.shape[1] - 1
     if args.perturb == "kick":
         tube_cache = pathlib.Path(args.checkpoint).parent / f"tube_expert_{args.sigma}x{args.draws}{tag}.npz"
@@ -170,8 +179,7 @@ def main():
               flush=True)
     fit_and_spread(f"+ {what}", regression.Samples(np.concatenate([base.inputs, tube.inputs]),
                                                      np.concatenate([base.targets, tube.targets])))
-    stem = ("tube_cloning" if args.perturb == "kick" else f"dart_cloning_{args.noise}") + tag
-    run_analysis.write(args, f"{stem}.json" if args.size is None else f"{stem}_{size}.json", result)
+    run_analysis.write(args, out_name, result)
 
 
 if __name__ == "__main__":

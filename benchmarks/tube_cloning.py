@@ -14,18 +14,12 @@ asks whether the network learns it when it is there:
    ones;
 3. each drives the segments alone at the σ of `--eval-sigmas` (`fall_spread.spread`).
 
-`--perturb actions` (DART, Laskey et al. 2017): instead of kicked starts, re-planning's
-executed action is perturbed at every step by Gaussian noise whose per-component std is
-`--noise` × the clone's own residual RMS on its training data, so the expert's labels are
-its corrections of an execution that errs as the learner does, all along the segment.
-
-`--size LxH`: networks of L hidden layers of H units instead of the run's. The perturbed
-samples are cached next to the checkpoint (`tube_expert_<σ>x<draws>.npz`,
-`dart_expert_<noise>x<draws>_<size>.npz`).
+`--size LxH`: networks of L hidden layers of H units instead of the run's. The kicked
+samples are cached next to the checkpoint (`tube_expert_<σ>x<draws>.npz`).
 
     python benchmarks/tube_cloning.py runs/biped_def/checkpoint.msgpack
     python benchmarks/tube_cloning.py runs/biped_def/checkpoint.msgpack --size 6x250
-    python benchmarks/tube_cloning.py runs/biped_def/checkpoint.msgpack --size 6x250 --perturb actions --noise 1
+    python benchmarks/tube_cloning.py runs/biped_def/checkpoint.msgpack --size 6x250 --reconverge 160
 """
 
 from __future__ import annotations
@@ -34,22 +28,6 @@ import pathlib
 
 import fall_spread
 import run_analysis  # benchmarks/: shared checkpoint loading and JSON output
-
-
-def noisy_runner(setup, ecfg, iterations: int):
-    """jit(vmap over draws of vmap over segments) of (x, params, noise [draws, N, T, da]) →
-    re-planning's rollouts (`mpc.MPCRollout`) with the noise added to every executed action."""
-    import jax
-
-    from cio_jax.execution import mpc
-    from cio_jax.joint import outer, replanning
-
-    pinned, _ = replanning.make_problem(setup.ch, setup.config.horizon, setup.config.n_memory)
-
-    def one(xi, p, noise):
-        return mpc.mpc_rollout(pinned, setup.ch, ecfg, setup.weights, xi, p, iterations, action_noise=noise)
-
-    return jax.jit(jax.vmap(jax.vmap(one, in_axes=(0, outer.PARAM_AXES, 0)), in_axes=(None, None, 0)))
 
 
 def reconverged(setup, state, iterations: int):
@@ -77,11 +55,7 @@ def reconverged(setup, state, iterations: int):
 
 def main():
     ap = run_analysis.parser(__doc__)
-    ap.add_argument("--perturb", choices=("kick", "actions"), default="kick",
-                    help="kick: the starts' root velocity by --sigma; actions: every executed action by --noise")
     ap.add_argument("--sigma", type=float, default=0.1, help="m/s, the kicks of the extra expert executions")
-    ap.add_argument("--noise", type=float, default=1.0,
-                    help="--perturb actions: per-component std, in units of the clone's own residual RMS")
     ap.add_argument("--draws", type=int, default=4, help="perturbed expert executions per segment (0: the clone only)")
     ap.add_argument("--iterations", type=int, default=None,
                     help="LM iterations of the expert's re-plans (default: the run's imitation.iterations)")
@@ -100,7 +74,6 @@ def main():
 
     from cio_jax.config.build import imitation_config
     from cio_jax.execution import imitation
-    from cio_jax.joint import policy as policy_lib
     from cio_jax.joint import regression
 
     icfg = imitation_config(cfg)
@@ -130,7 +103,7 @@ def main():
         fit_setup = setup
     dtype = state.policy.norm.a_mean.dtype
     size = f"{fit_setup.config.policy.layers}x{fit_setup.config.policy.hidden}"
-    result = {"checkpoint": args.checkpoint, "perturb": args.perturb, "sigma": args.sigma, "noise": args.noise,
+    result = {"checkpoint": args.checkpoint, "sigma": args.sigma,
               "draws": args.draws, "size": size, "fits": []}
 
     def fit_and_spread(name, data):
@@ -143,35 +116,21 @@ def main():
         rows = fall_spread.spread(fit_setup, ecfg, state, seg.params, args.eval_sigmas, args.eval_seeds, policy=pol,
                                   label=f"  {name}: ")
         result["fits"].append({"data": name, "samples": int(data.inputs.shape[0]), "train_error": err, "rows": rows})
-        return pol
 
-    clone = fit_and_spread("unperturbed expert (the phase's clone)", base)
-    stem = ("tube_cloning" if args.perturb == "kick" else f"dart_cloning_{args.noise}") + tag
-    out_name = f"{stem}.json" if args.size is None else f"{stem}_{size}.json"
+    fit_and_spread("unperturbed expert (the phase's clone)", base)
+    out_name = f"tube_cloning{tag}.json" if args.size is None else f"tube_cloning{tag}_{size}.json"
     if args.draws == 0:
         return run_analysis.write(args, out_name, result)
-    N, T = state.x.q.shape[0], state.x.q.shape[1] - 1
-    if args.perturb == "kick":
-        tube_cache = pathlib.Path(args.checkpoint).parent / f"tube_expert_{args.sigma}x{args.draws}{tag}.npz"
-        what = f"{args.draws} kicked starts at {args.sigma} m/s"
-    else:
-        tube_cache = pathlib.Path(args.checkpoint).parent / f"dart_expert_{args.noise}x{args.draws}_{size}{tag}.npz"
-        what = f"{args.draws} executions with action noise {args.noise} × the clone's residual"
+    N = state.x.q.shape[0]
+    tube_cache = pathlib.Path(args.checkpoint).parent / f"tube_expert_{args.sigma}x{args.draws}{tag}.npz"
+    what = f"{args.draws} kicked starts at {args.sigma} m/s"
     if tube_cache.exists():
         tube = regression.Samples(**dict(np.load(tube_cache)))
     else:
         t0 = time.perf_counter()
-        if args.perturb == "kick":
-            run = fall_spread.kicked_runner(setup, ecfg, state, "replanning", icfg.iterations)
-            raw = run(state.x, seg.params, fall_spread.random_kicks(jax.random.PRNGKey(123), args.sigma, args.draws,
-                                                                    N, state.x.q.dtype))
-        else:  # DART: noise of the size of the learner's own error, per action component
-            pred = jax.vmap(lambda s: policy_lib.apply(fit_setup.config.policy, clone, s))(base.inputs)
-            residual_rms = np.sqrt(np.mean((np.asarray(base.targets) - np.asarray(pred)) ** 2, axis=0))
-            result["residual_rms"] = residual_rms.tolist()
-            noise = args.noise * residual_rms * jax.random.normal(
-                jax.random.PRNGKey(123), (args.draws, N, T, residual_rms.shape[0]), state.x.q.dtype)
-            raw = noisy_runner(setup, ecfg, icfg.iterations)(state.x, seg.params, noise)
+        run = fall_spread.kicked_runner(setup, ecfg, state, "replanning", icfg.iterations)
+        raw = run(state.x, seg.params, fall_spread.random_kicks(jax.random.PRNGKey(123), args.sigma, args.draws,
+                                                                N, state.x.q.dtype))
         parts = [imitation.samples(seg.labelled(jax.tree.map(lambda a, d=d: a[d], raw))) for d in range(args.draws)]
         tube = regression.Samples(np.concatenate([k.inputs for k in parts]), np.concatenate([k.targets for k in parts]))
         np.savez(tube_cache, **tube._asdict())

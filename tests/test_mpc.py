@@ -6,8 +6,7 @@ nests the banded LM solver inside the execution's scan).
   * The policy mode executes the policy exactly: a network whose output layer is zero
     acts a constant action (its normaliser's mean), so its closed loop must equal
     `execute.replay` of that constant sequence (same T = 1 solves: rounding, 1e-10), and
-    its recorded states are the sensed states of that replay; with `action_noise` it equals
-    the replay of the constant plus the noise.
+    its recorded states are the sensed states of that replay.
   * Feedback that acts: kicked back from its goal at step 1 (0.5 m/s), open-loop replay
     of the trajectory's actions carries the kick to the end, while re-planning at every
     step wins part of it back (measured in the docstring of the test). The hopper cannot
@@ -68,18 +67,11 @@ def test_policy_mode_executes_the_policy(case):
     norm = policy_lib.Normalizer(jnp.zeros(ds), jnp.ones(ds), a_const.astype(jnp.float32), jnp.ones(da))
     pol = policy_lib.init(pconfig, jax.random.PRNGKey(0), ds, da, norm=norm)
     pol = pol._replace(net={**pol.net, "out": jax.tree.map(jnp.zeros_like, pol.net["out"])})
-    rollout = jax.jit(lambda x, noise: mpc.mpc_rollout(pinned, ch, econfig, weights, x, params, 2,
-                                                         policy=(pconfig, pol), action_noise=noise))
-    run = rollout(x, jnp.zeros((T, da)))
+    run = jax.jit(lambda x: mpc.mpc_rollout(pinned, ch, econfig, weights, x, params, 2, policy=(pconfig, pol)))(x)
     start = execute.ExecState(q=x.q[0], v_prev=params.ptask.v_prev, f_prev=params.ptask.f_prev, r=x.r[0])
     actions = jnp.tile(policy_lib.apply(pconfig, pol, jnp.zeros(ds)), (T, 1))
     ref = execute.replay(ch, econfig, weights, start, actions, task.goal, task.heading)
     np.testing.assert_allclose(run.q, ref.q, atol=1e-10)
-    # `action_noise` is added to each executed action (DART's perturbed expert): the replay of the noisy actions
-    noise = 0.05 * jax.random.normal(jax.random.PRNGKey(1), (T, da))
-    noisy_ref = execute.replay(ch, econfig, weights, start, actions + noise, task.goal, task.heading)
-    np.testing.assert_allclose(rollout(x, noise).q, noisy_ref.q, atol=1e-10)
-    assert float(jnp.abs(noisy_ref.q - ref.q).max()) > 1e-4  # the noise moved the execution
     assert run.states.shape == (T, ds) and run.labels.shape == (T, da) and run.cost.shape == (T,)
     s0 = observation.observe(ch, start.q, start.r, start.v_prev, start.f_prev, task.goal, task.heading)
     np.testing.assert_allclose(run.states[0], s0, atol=1e-12)

@@ -34,13 +34,11 @@ class MPCRollout(NamedTuple):
 
 def mpc_rollout(pinned: solver.BandedLeastSquares, ch: Character, econfig: execute.ExecConfig, weights,
                 x: Trajectory, params: coupling.CouplingParams, iterations: int, kick=None,
-                policy=None, alpha=None, action_noise=None) -> MPCRollout:
+                policy=None, alpha=None) -> MPCRollout:
     """Re-planning at every control step (an MPC upper bound of feedback): from the
     executed state of step t, the rest of the segment is re-optimised (`iterations` LM
     iterations, warm-started from the previous plan) and its first action executed by the
-    T = 1 step. `kick = (step k ≥ 1, Δv [nv])` adds Δv to the incoming velocity at step k;
-    `action_noise` [T, da] is added to the action executed at each step (not to its label:
-    the expert's corrections of its own perturbed execution, as DART's data).
+    T = 1 step. `kick = (step k ≥ 1, Δv [nv])` adds Δv to the incoming velocity at step k.
 
     `policy = (PolicyConfig, Policy)`: the policy acts instead and the re-plans only label
     the states it reaches (DAgger's data collection: re-planning as the expert on the
@@ -71,8 +69,6 @@ def mpc_rollout(pinned: solver.BandedLeastSquares, ch: Character, econfig: execu
         label = replanning.action_at(ch, st.x, t, heading)
         s = observation.observe(ch, state.q, state.r, state.v_prev, state.f_prev, goal, heading)
         a_des = label if policy is None else policy_lib.apply(policy[0], policy[1], s)
-        if action_noise is not None:
-            a_des = a_des + action_noise[t]
         nxt, _ = execute.track_step(ch, econfig, weights, state, a_des, goal, heading)
         cost = solver.cost(pinned, st.x, pin.pin) if coupled else st.cost  # the re-plan's own cost
         return (nxt, st.x, executed), (nxt.q, s, label, cost)

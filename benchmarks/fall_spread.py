@@ -36,13 +36,13 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def kicked_runner(setup, ecfg, state, actor: str = "policy", iterations: int = 10, policy=None):
+def kicked_runner(setup, ecfg, state, actor: str = "policy", iterations: int = 10, policy=None, alone=None):
     """jit(vmap over draws of vmap over segments) of (x, params, kicks [draws, N, 2]) → the
     rollouts: the policy alone (`policy`, default the run's) in the T = 1 execution, or
     re-planning acting (`mpc.MPCRollout`), from starts whose root horizontal velocity is
-    changed by the kicks."""
+    changed by the kicks. `alone(setup, ecfg, xi, p, pconfig, pol) → poses [S, nq]`: how the
+    policy drives a segment (default `imitation.policy_alone`)."""
     import jax
-    import numpy as np
 
     from cio_jax.execution import imitation, mpc
     from cio_jax.joint import outer, replanning
@@ -53,45 +53,36 @@ def kicked_runner(setup, ecfg, state, actor: str = "policy", iterations: int = 1
     if len(ch.root_dofs) < 6:
         raise SystemExit(f"{ch.name}: needs a free root joint (6 root dofs) to perturb its velocity")
     pol = state.policy if policy is None else policy
-    horizontal = np.asarray(ch.root_dofs)[:2]  # the free joint's linear x, y velocity
+    alone = imitation.policy_alone if alone is None else alone
     pinned, _ = replanning.make_problem(ch, setup.config.horizon, setup.config.n_memory)
 
     def one(xi, p, kick):
-        # the start velocity, as the execution (and the re-plans) read it
-        p = p._replace(ptask=p.ptask._replace(v_prev=p.ptask.v_prev.at[horizontal].add(kick)))
+        p = imitation.kicked_start(ch, p, kick)
         if actor == "replanning":
             return mpc.mpc_rollout(pinned, ch, ecfg, setup.weights, xi, p, iterations)
-        return imitation.policy_alone(setup, ecfg, xi, p, setup.config.policy, pol)
+        return alone(setup, ecfg, xi, p, setup.config.policy, pol)
 
     return jax.jit(jax.vmap(jax.vmap(one, in_axes=(0, outer.PARAM_AXES, 0)), in_axes=(None, None, 0)))
 
 
-def random_kicks(key, sigma: float, draws: int, n: int, dtype):
-    """[draws, N, 2]: σ m/s in uniformly random horizontal directions."""
-    import jax
-    import jax.numpy as jnp
-
-    angle = jax.random.uniform(key, (draws, n), minval=0, maxval=2 * jnp.pi)
-    return sigma * jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1).astype(dtype)
-
-
 def spread(setup, ecfg, state, params, sigmas, seeds: int, fall_ratio: float = 0.7, success_radius: float = 0.2,
-           actor: str = "policy", iterations: int = 10, policy=None, label: str = "") -> list[dict]:
+           actor: str = "policy", iterations: int = 10, policy=None, label: str = "", alone=None) -> list[dict]:
     """One row per σ: falls and goals reached over the N × seeds kicked executions."""
     import jax
     import jax.numpy as jnp
     import numpy as np
 
     from cio_jax.evaluation import evaluate
+    from cio_jax.execution import imitation
 
     ch, x = setup.ch, state.x
-    run = kicked_runner(setup, ecfg, state, actor, iterations, policy)
+    run = kicked_runner(setup, ecfg, state, actor, iterations, policy, alone)
     n = x.q.shape[0]
     goals = np.asarray(params.cost.task.goal)
     rows = []
     for i, sigma in enumerate(sigmas):
         draws = 1 if sigma == 0 else seeds
-        out = run(x, params, random_kicks(jax.random.fold_in(jax.random.PRNGKey(0), i), sigma, draws, n, x.q.dtype))
+        out = run(x, params, imitation.random_kicks(jax.random.fold_in(jax.random.PRNGKey(0), i), sigma, draws, n, x.q.dtype))
         q = np.asarray(out if actor == "policy" else out.q)
         root = np.asarray(evaluate.root_positions(ch, jnp.asarray(q)))  # [draws, N, S, 3]
         fell = (root[..., 2].min(axis=-1) / ch.standing_height) < fall_ratio  # [draws, N]

@@ -25,21 +25,20 @@ def main():
     ap.add_argument("--iterations", type=int, nargs="+", default=[10, 20, 40, 80, 320])
     args = ap.parse_args()
     _, setup, _, state, _ = run_analysis.load(args)
-    import fall_spread
     import jax
     import jax.numpy as jnp
     import numpy as np
 
     from cio_jax import solver
+    from cio_jax.execution import imitation
     from cio_jax.joint import outer, replanning
 
     ch, iters = setup.ch, sorted(args.iterations)
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), setup.config.alpha)
     pinned, _ = replanning.make_problem(ch, setup.config.horizon, setup.config.n_memory)
-    horizontal = np.asarray(ch.root_dofs)[:2]
 
     def one(xi, p, kick):
-        p = p._replace(ptask=p.ptask._replace(v_prev=p.ptask.v_prev.at[horizontal].add(kick)))
+        p = imitation.kicked_start(ch, p, kick)
         pin = replanning.pin_params(p, xi, 0)
         st = solver.init(pinned, replanning.pinned_start(xi, pin.target, 0), pin, 1e-2)
         labels, costs, done = [], [], 0
@@ -52,7 +51,7 @@ def main():
 
     run = jax.jit(jax.vmap(jax.vmap(one, in_axes=(0, outer.PARAM_AXES, 0)), in_axes=(None, None, 0)))
     n = state.x.q.shape[0]
-    kicks = fall_spread.random_kicks(jax.random.PRNGKey(5), args.sigma, args.draws, n, state.x.q.dtype)
+    kicks = imitation.random_kicks(jax.random.PRNGKey(5), args.sigma, args.draws, n, state.x.q.dtype)
     l0, c0 = (np.asarray(a) for a in run(state.x, params, 0 * kicks))  # [draws, N, K, da], [draws, N, K]
     l1, c1 = (np.asarray(a) for a in run(state.x, params, kicks))
     xbar = np.asarray(jax.vmap(lambda xi, h: replanning.action_at(ch, xi, 0, h))(state.x, params.cost.task.heading))

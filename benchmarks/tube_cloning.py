@@ -20,6 +20,7 @@ samples are cached next to the checkpoint (`tube_expert_<σ>x<draws>.npz`).
     python benchmarks/tube_cloning.py runs/biped_def/checkpoint.msgpack
     python benchmarks/tube_cloning.py runs/biped_def/checkpoint.msgpack --size 6x250
     python benchmarks/tube_cloning.py runs/biped_def/checkpoint.msgpack --size 6x250 --reconverge 160
+    python benchmarks/tube_cloning.py runs/biped_def/checkpoint.msgpack --size 6x250 --final-learning-rate 1e-5 --fit-draws 1 2 4
 """
 
 from __future__ import annotations
@@ -64,6 +65,11 @@ def main():
     ap.add_argument("--size", default=None, help="LxH: hidden layers x units of the fitted networks (default: the run's)")
     ap.add_argument("--reconverge", type=int, default=0,
                     help="K > 0: X̄ first replaced by K LM iterations of its own re-planning problem from its start")
+    ap.add_argument("--final-learning-rate", type=float, default=None,
+                    help="the fits' Adam step decayed (cosine) to this (imitation.final_learning_rate)")
+    ap.add_argument("--fit-draws", type=int, nargs="+", default=None,
+                    help="one fit per K: the clone's data + the first K kicked draws (default: all --draws)")
+    ap.add_argument("--fit-key", type=int, default=0, help="the fits' initial key (PRNGKey(7 + this))")
     args = ap.parse_args()
     cfg, setup, ecfg, state, _ = run_analysis.load(args)
     import dataclasses
@@ -77,6 +83,8 @@ def main():
     from cio_jax.joint import regression
 
     icfg = imitation_config(cfg)
+    if args.final_learning_rate is not None:
+        icfg = dataclasses.replace(icfg, final_learning_rate=args.final_learning_rate)
     tag = f"_rc{args.reconverge}" if args.reconverge else ""
     if args.iterations is not None and args.iterations != icfg.iterations:
         icfg = dataclasses.replace(icfg, iterations=args.iterations)
@@ -103,12 +111,12 @@ def main():
         fit_setup = setup
     dtype = state.policy.norm.a_mean.dtype
     size = f"{fit_setup.config.policy.layers}x{fit_setup.config.policy.hidden}"
-    result = {"checkpoint": args.checkpoint, "sigma": args.sigma,
-              "draws": args.draws, "size": size, "fits": []}
+    result = {"checkpoint": args.checkpoint, "sigma": args.sigma, "draws": args.draws, "size": size,
+              "final_learning_rate": icfg.final_learning_rate, "fit_key": args.fit_key, "fits": []}
 
     def fit_and_spread(name, data):
         t0 = time.perf_counter()
-        k_init, k_fit = jax.random.split(jax.random.PRNGKey(7))
+        k_init, k_fit = jax.random.split(jax.random.PRNGKey(7 + args.fit_key))
         pol = imitation.new_policy(fit_setup.config.policy, data, k_init, dtype)
         pol, err = imitation.fit(fit_setup, icfg, pol, data, k_fit)
         print(f"{name}, {size}: {data.inputs.shape[0]} samples, {icfg.epochs} epochs, train error {err:.4f}, "
@@ -118,7 +126,9 @@ def main():
         result["fits"].append({"data": name, "samples": int(data.inputs.shape[0]), "train_error": err, "rows": rows})
 
     fit_and_spread("unperturbed expert (the phase's clone)", base)
-    out_name = f"tube_cloning{tag}.json" if args.size is None else f"tube_cloning{tag}_{size}.json"
+    fit_tag = tag + ("" if args.final_learning_rate is None else f"_lr{args.final_learning_rate:g}")
+    fit_tag += f"_key{args.fit_key}" if args.fit_key else ""
+    out_name = f"tube_cloning{fit_tag}.json" if args.size is None else f"tube_cloning{fit_tag}_{size}.json"
     if args.draws == 0:
         return run_analysis.write(args, out_name, result)
     N = state.x.q.shape[0]
@@ -129,15 +139,22 @@ def main():
     else:
         t0 = time.perf_counter()
         run = fall_spread.kicked_runner(setup, ecfg, state, "replanning", icfg.iterations)
-        raw = run(state.x, seg.params, fall_spread.random_kicks(jax.random.PRNGKey(123), args.sigma, args.draws,
+        raw = run(state.x, seg.params, imitation.random_kicks(jax.random.PRNGKey(123), args.sigma, args.draws,
                                                                 N, state.x.q.dtype))
         parts = [imitation.samples(seg.labelled(jax.tree.map(lambda a, d=d: a[d], raw))) for d in range(args.draws)]
         tube = regression.Samples(np.concatenate([k.inputs for k in parts]), np.concatenate([k.targets for k in parts]))
         np.savez(tube_cache, **tube._asdict())
         print(f"re-planning, {what}: {tube.inputs.shape[0]} samples kept, {time.perf_counter() - t0:.0f} s",
               flush=True)
-    fit_and_spread(f"+ {what}", regression.Samples(np.concatenate([base.inputs, tube.inputs]),
-                                                     np.concatenate([base.targets, tube.targets])))
+    per_draw = N * (state.x.q.shape[1] - 1)  # a draw's rows when every kicked label is kept (checked below)
+    for k in args.fit_draws or [args.draws]:
+        if not 1 <= k <= args.draws or (k < args.draws and per_draw * args.draws != tube.inputs.shape[0]):
+            raise SystemExit(f"--fit-draws {k}: needs 1 ≤ K ≤ --draws ({args.draws}) and, below it, every kicked "
+                             "label kept (the draws' rows are then equal blocks)")
+        rows = slice(0, k * per_draw)
+        fit_and_spread(f"+ the first {k} of {what}" if k < args.draws else f"+ {what}",
+                       regression.Samples(np.concatenate([base.inputs, tube.inputs[rows]]),
+                                          np.concatenate([base.targets, tube.targets[rows]])))
     run_analysis.write(args, out_name, result)
 
 

@@ -75,7 +75,10 @@ def test_the_imitation_phase_per_character():
     assert ImitationConfig.epochs == 0 and imitation_config(_cfg("experiment=swimmer", "imitation.epochs=0")).epochs == 0
     assert imitation_config({"seed": 0}) == ImitationConfig()  # a saved run from before the phase
     for override, message in (("imitation.iterations=0", "imitation.iterations: must be an integer >= 1"),
-                              ("imitation.max_cost_ratio=0", "imitation.max_cost_ratio")):
+                              ("imitation.max_cost_ratio=0", "imitation.max_cost_ratio"),
+                              ("imitation.kicked=-1", "imitation.kicked: must be an integer >= 0"),
+                              ("imitation.kick=0", "imitation.kick: must be a finite number > 0"),
+                              ("imitation.final_learning_rate=0", "imitation.final_learning_rate: must be")):
         with pytest.raises(ConfigError, match=message):
             imitation_config(_cfg("experiment=swimmer", override))
 

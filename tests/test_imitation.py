@@ -5,22 +5,28 @@ rollout (minutes on 2 cores).
 
   * The fit reproduces re-planning: a network fitted to re-planning's executions of the
     training segments, acting alone in the same T = 1 execution, follows re-planning's
-    executed root path to `FOLLOW_TOL` (median gap measured 3.1 mm), where a random
-    network of the same size drifts `RANDOM_FACTOR` × as far or more (measured 26.6 mm: 8.5×).
+    executed root path to `FOLLOW_TOL` (median gap measured 5.1 mm; 3.1 mm without the
+    kicked executions in its data), where a random network of the same size drifts
+    `RANDOM_FACTOR` × as far or more (measured 26.6 mm: 5.3×).
   * A coupled DAgger round adds its kept labels to the data, and the phase reports each
-    stage (fit, round, the policy alone).
+    stage (fit, round, the policy alone); the kicked executions' labels are in the first
+    fit's data (the phase runs with `kicked=1` and a decayed step).
+  * Kicked starts (`imitation.kicked`): σ m/s on the root's horizontal velocity and nothing
+    else (fast); refused, naming the field, for a character that does not walk.
 """
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from cio_jax.checks import ConfigError
 from cio_jax.evaluation import evaluate
 from cio_jax.execution import execute, imitation
-from cio_jax.joint import outer, policy, regression, segments
+from cio_jax.joint import coupling, outer, policy, regression, segments
 
 T = 10
-FOLLOW_TOL = 0.01  # m, median over segments and steps of |root(policy) − root(re-planning)|: 3× measured
+FOLLOW_TOL = 0.01  # m, median over segments and steps of |root(policy) − root(re-planning)|: 2× measured
 RANDOM_FACTOR = 3.0
 
 
@@ -30,7 +36,8 @@ def phase(hopper):
                             regression=regression.RegressionConfig(batch_size=8))
     setup = outer.make_setup(hopper, cfg, segments.make_segments(hopper, jax.random.PRNGKey(0), 2, 0, T, 0.3))
     state = outer.init_state(setup, jax.random.PRNGKey(1))
-    config = imitation.ImitationConfig(epochs=600, iterations=10, rounds=1, max_cost_ratio=1e6)
+    config = imitation.ImitationConfig(epochs=600, iterations=10, rounds=1, max_cost_ratio=1e6, kicked=1, kick=0.05,
+                                       final_learning_rate=1e-5)
     segs = imitation.Segments(setup, state, execute.ExecConfig(), config)
     stages = []
     pol = imitation.imitate(segs, state.policy, jax.random.PRNGKey(2), on_stage=stages.append)
@@ -59,7 +66,29 @@ def test_the_fitted_policy_follows_replanning(phase):
 def test_a_dagger_round_adds_its_labels(phase):
     _, _, _, _, stages = phase
     assert [s.name.split(":")[0] for s in stages] == ["re-planning acts", "DAgger round 1", "the policy alone"]
+    assert 2 * T < stages[0].n_samples <= 2 * (2 * T)  # + the kicked executions' kept labels (1 draw)
     assert stages[1].n_samples == stages[0].n_samples + stages[1].labels_kept
     assert stages[1].labels_kept > 0 and np.isfinite(stages[1].train_error)
     assert np.isnan(stages[2].train_error)
 
+
+
+def test_a_kick_changes_the_roots_horizontal_velocity_only(biped):
+    kicks = imitation.random_kicks(jax.random.PRNGKey(0), 0.1, 3, 5, np.float64)
+    assert kicks.shape == (3, 5, 2)
+    np.testing.assert_allclose(np.linalg.norm(kicks, axis=-1), 0.1, rtol=1e-12)
+    v = np.arange(biped.nv, dtype=np.float64)
+    p = outer.PARAM_AXES._replace(ptask=coupling.PolicyTask(v_prev=jnp.asarray(v), f_prev=jnp.zeros((biped.n_contacts, 3)),
+                                                             r_init=jnp.zeros(1)))
+    out = np.asarray(imitation.kicked_start(biped, p, kicks[0, 0]).ptask.v_prev)
+    horizontal = np.asarray(biped.root_dofs)[:2]
+    np.testing.assert_array_equal(np.delete(out, horizontal), np.delete(v, horizontal))
+    np.testing.assert_allclose(out[horizontal] - v[horizontal], kicks[0, 0], rtol=0, atol=1e-15)
+
+
+def test_kicked_starts_need_a_walker(swimmer):
+    cfg = outer.OuterConfig(horizon=T, n_memory=1, policy=policy.PolicyConfig(hidden=8, layers=1))
+    setup = outer.make_setup(swimmer, cfg, segments.make_segments(swimmer, jax.random.PRNGKey(0), 2, 0, T, 0.3))
+    state = outer.init_state(setup, jax.random.PRNGKey(1))
+    with pytest.raises(ConfigError, match="imitation.kicked: kicked starts need a walker with a free root"):
+        imitation.Segments(setup, state, execute.ExecConfig(), imitation.ImitationConfig(epochs=1, kicked=1))

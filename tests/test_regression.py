@@ -63,3 +63,22 @@ def test_epochs_equal_repeated_sweeps():
     import pytest
     with pytest.raises(ValueError, match="regression.epochs"):
         regression.RegressionConfig(epochs=0).validate()
+
+
+def test_a_decayed_step_settles_where_a_constant_one_jitters():
+    """`final_learning_rate`: the step decays (cosine) over the pass, so a step too large to
+    settle at (3e-2 here) still ends in a fit. Measured: noiseless error 1.2e-4 decayed
+    against 7.9e-3 constant (66×); the bar asks for 10×."""
+    rng = np.random.default_rng(0)
+    s = jnp.asarray(rng.normal(size=(256, 6)))
+    a = jnp.tanh(s @ rng.normal(size=(6, 3)))
+    samples = regression.Samples(s, a)
+    cfg = policy.PolicyConfig(hidden=32, layers=2, hidden_noise=0.0)
+    rcfg = regression.RegressionConfig(learning_rate=3e-2, batch_size=32, epochs=100)
+    pol = policy.init(cfg, jax.random.PRNGKey(0), 6, 3, policy.normalizer(s, a, 0.05))
+    errors = {}
+    for final in (None, 1e-4):
+        opt_state = regression.optimizer(rcfg, 1, final).init(pol.net)
+        out = regression.regression_pass(cfg, rcfg, pol, opt_state, samples, jax.random.PRNGKey(1), 1.0, 0.0, final)
+        errors[final] = float(regression.error(cfg, out.policy, samples))
+    assert errors[1e-4] < errors[None] / 10, errors

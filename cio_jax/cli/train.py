@@ -10,6 +10,7 @@ Writes into the Hydra run dir:
     imitation.jsonl        with `imitation.epochs` > 0, one line per stage of the last phase (the
                            policy fitted to re-planning's executions: execution/imitation.py)
     imitation_expert.npz   re-planning's executions of the training segments (a resumed run reads them)
+    imitation_kicked.npz   with `imitation.kicked` > 0, its executions from kicked starts (likewise)
 `resume=true` continues from <run dir>/checkpoint.msgpack; with the same seed the result is
 identical to an uninterrupted run (the noise of step k is drawn from fold_in(seed, k)).
 """
@@ -70,6 +71,21 @@ def _imitate(setup, ecfg, state, config, seed: int, out_dir: pathlib.Path) -> tu
               f"({config.iterations} LM iterations a control step; compiling)...", flush=True)
         expert = segments.rollouts()
         np.savez(cache, **expert._asdict())
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), 3)
+    kicked = None
+    if config.kicked:
+        kicked_cache = out_dir / "imitation_kicked.npz"
+        if kicked_cache.is_file():
+            kicked = imitation.Rollouts(**dict(np.load(kicked_cache)))
+            print(f"[cio-train] imitation: re-planning's kicked executions from {kicked_cache}", flush=True)
+        else:
+            t1 = time.perf_counter()
+            print(f"[cio-train] imitation: re-planning acts from {config.kicked} starts per segment kicked by "
+                  f"{config.kick} m/s (compiling)...", flush=True)
+            kicked = segments.kicked_rollouts(imitation.kicks_key(key))
+            np.savez(kicked_cache, **kicked._asdict())
+            print(f"[cio-train] imitation: {int(kicked.kept.sum())} of {kicked.kept.size} kicked labels kept, "
+                  f"{time.perf_counter() - t1:.0f} s", flush=True)
     walker = ch.spec.goal_space == "horizontal"
     rows = []
     log = (out_dir / "imitation.jsonl").open("w")
@@ -93,8 +109,7 @@ def _imitate(setup, ecfg, state, config, seed: int, out_dir: pathlib.Path) -> tu
               f"(median {row['final_distance_median']:.3f} m){falls}{fitted}  {row['elapsed_s']:.0f} s", flush=True)
 
     try:
-        pol = imitation.imitate(segments, state.policy, jax.random.fold_in(jax.random.PRNGKey(seed), 3),
-                                expert, on_stage)
+        pol = imitation.imitate(segments, state.policy, key, expert, on_stage, kicked)
     finally:
         log.close()
     opt_state = regression.optimizer(setup.config.regression).init(pol.net)

@@ -9,10 +9,14 @@ not hold the T = 1 execution, while re-planning at every control step does
    the rest of the segment re-optimised from the executed state, `iterations` LM
    iterations warm-started from the previous plan, its first action a*^t executed); the
    executed states s^t and actions a*^t are the samples. A sample whose re-plan costs more
-   than `max_cost_ratio` × X̄'s own cost (+1) is dropped (a re-plan that blew up);
+   than `max_cost_ratio` × X̄'s own cost (+1) is dropped (a re-plan that blew up). With
+   `kicked` = K > 0 (walkers), re-planning also acts from K starts per segment whose root
+   horizontal velocity is changed by `kick` m/s in random directions: the tube of states
+   re-planning holds around each segment, and its corrections there;
 2. **the fit**: a new network of the run's size, its normaliser from these samples, fitted
-   for `epochs` sweeps (Adam at `learning_rate`, the run's batch size), the run's sensor
-   noise σ_ε on the inputs and σ_γ in the hidden layers;
+   for `epochs` sweeps (Adam at `learning_rate`, decayed to `final_learning_rate` over the
+   fit when that is set; the run's batch size), the run's sensor noise σ_ε on the inputs
+   and σ_γ in the hidden layers;
 3. **coupled DAgger rounds** (`rounds`): the policy acts, every state it reaches is
    labelled by a re-plan carrying the coupling √α (a − π(s)) to the acting policy at every
    step (α = `coupling`: the label is the best correction near the policy's own action;
@@ -33,9 +37,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from cio_jax import solver
-from cio_jax.checks import at_least, non_negative, positive
+from cio_jax.checks import ConfigError, at_least, non_negative, positive
 from cio_jax.execution import execute, mpc
-from cio_jax.joint import outer, regression, replanning
+from cio_jax.joint import coupling, outer, regression, replanning
 from cio_jax.joint import policy as policy_lib
 
 
@@ -47,6 +51,9 @@ class ImitationConfig:
     coupling: float = 1e3  # α of the labelling re-plans' √α (a − π(s)) (§27: 1e3 best of 0 … 1e3)
     max_cost_ratio: float = 3.0  # a sample whose re-plan costs more than this × X̄'s (+1) is dropped
     learning_rate: float = 1e-3  # Adam's step of the fits (the run's 1e-4 is per outer step)
+    final_learning_rate: float | None = None  # cosine decay to this over each fit; None: constant
+    kicked: int = 0  # re-planning also acts from this many kicked starts per segment (walkers)
+    kick: float = 0.1  # m/s: the kicked starts' change of root horizontal velocity
 
     def validate(self) -> ImitationConfig:
         non_negative("imitation.epochs", self.epochs)
@@ -55,6 +62,10 @@ class ImitationConfig:
         non_negative("imitation.coupling", self.coupling)
         positive("imitation.max_cost_ratio", self.max_cost_ratio)
         positive("imitation.learning_rate", self.learning_rate)
+        if self.final_learning_rate is not None:
+            positive("imitation.final_learning_rate", self.final_learning_rate)
+        at_least("imitation.kicked", self.kicked, 0)
+        positive("imitation.kick", self.kick)
         return self
 
 
@@ -74,6 +85,10 @@ class Segments:
                  config: ImitationConfig):
         cfg, ch = setup.config, setup.ch
         self.setup, self.econfig, self.config = setup, econfig, config.validate()
+        if config.kicked and (ch.spec.goal_space != "horizontal" or len(ch.root_dofs) < 6):
+            raise ConfigError(f"imitation.kicked: kicked starts need a walker with a free root joint "
+                              f"(goal_space 'horizontal'); {ch.name} has goal_space {ch.spec.goal_space!r} "
+                              f"and {len(ch.root_dofs)} root dofs: use imitation.kicked=0")
         self.pinned, _ = replanning.make_problem(ch, cfg.horizon, cfg.n_memory)
         self.x = state.x
         self.params = outer.task_params(setup, state, jax.random.PRNGKey(0), cfg.alpha)
@@ -84,6 +99,11 @@ class Segments:
                                static_argnums=(2,))
         self._alone = jax.jit(jax.vmap(self._alone_one, in_axes=(0, outer.PARAM_AXES, None, None)),
                               static_argnums=(2,))
+
+        if config.kicked:
+            self._kicked = jax.jit(jax.vmap(jax.vmap(
+                lambda xi, p, kick: self._one(xi, kicked_start(ch, p, kick), None, None),
+                in_axes=(0, outer.PARAM_AXES, 0)), in_axes=(None, None, 0)))
 
     def _one(self, xi, p, pconfig, pol):
         policy = None if pconfig is None else (pconfig, pol)
@@ -101,9 +121,16 @@ class Segments:
         """`rollouts`' executions with every re-plan's own cost [N, T], nothing dropped yet."""
         return self._expert(self.x, self.params, pconfig, pol)
 
+    def kicked_rollouts(self, key) -> Rollouts:
+        """Re-planning acting from `config.kicked` starts per segment, each start's root
+        horizontal velocity changed by `config.kick` m/s in a random direction (`key`):
+        Rollouts with a leading draws axis [K, N, …]."""
+        kicks = random_kicks(key, self.config.kick, self.config.kicked, self.x.q.shape[0], self.x.q.dtype)
+        return self.labelled(self._kicked(self.x, self.params, kicks))
+
     def labelled(self, roll: mpc.MPCRollout) -> Rollouts:
-        """The rollouts with the labels that are data marked `kept`: finite, and the re-plan's
-        cost within `max_cost_ratio` × X̄'s own (+1)."""
+        """The rollouts ([N, …], or [K, N, …]) with the labels that are data marked `kept`:
+        finite, and the re-plan's cost within `max_cost_ratio` × X̄'s own (+1)."""
         labels, cost, states = np.asarray(roll.labels), np.asarray(roll.cost), np.asarray(roll.states)
         kept = np.isfinite(cost) & (cost <= self.config.max_cost_ratio * self.own_cost[:, None] + 1.0)
         kept &= np.all(np.isfinite(labels), axis=-1) & np.all(np.isfinite(states), axis=-1)
@@ -127,6 +154,19 @@ def policy_alone(setup: outer.Setup, econfig: execute.ExecConfig, xi, p, pconfig
                            jnp.tile(task.goal, (T, 1)), jnp.full((T,), task.heading)).q
 
 
+def random_kicks(key, sigma: float, draws: int, n: int, dtype) -> jax.Array:
+    """[draws, N, 2]: σ m/s in uniformly random horizontal directions."""
+    angle = jax.random.uniform(key, (draws, n), minval=0, maxval=2 * jnp.pi)
+    return sigma * jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1).astype(dtype)
+
+
+def kicked_start(ch, p: coupling.CouplingParams, kick) -> coupling.CouplingParams:
+    """One segment's parameters with its start's root horizontal velocity (the free joint's
+    linear x, y) changed by kick [2] m/s: as the execution and the re-plans read it."""
+    horizontal = np.asarray(ch.root_dofs)[:2]
+    return p._replace(ptask=p.ptask._replace(v_prev=p.ptask.v_prev.at[horizontal].add(kick)))
+
+
 def samples(roll: Rollouts) -> regression.Samples:
     """The kept (s, a*) of some rollouts, flat [M, ds / da]."""
     return regression.Samples(roll.states[roll.kept], roll.labels[roll.kept])
@@ -139,13 +179,14 @@ def new_policy(pconfig: policy_lib.PolicyConfig, data: regression.Samples, key, 
     return policy_lib.init(pconfig, key, inputs.shape[1], targets.shape[1], norm=norm, dtype=dtype)
 
 
-# one trace per (network, regression) config and data shape, not one per fit
-_regression_pass = jax.jit(regression.regression_pass, static_argnums=(0, 1))
+# one trace per (network, regression) config, step decay and data shape, not one per fit
+_regression_pass = jax.jit(regression.regression_pass, static_argnums=(0, 1, 8))
 
 
 def fit(setup: outer.Setup, config: ImitationConfig, pol: policy_lib.Policy, data: regression.Samples,
         key, noise: float | None = None) -> tuple[policy_lib.Policy, float]:
-    """`config.epochs` sweeps of Adam over `data`, σ_ε (`noise`, default the run's) on the
+    """`config.epochs` sweeps of Adam over `data` (its step decayed to
+    `config.final_learning_rate` over them when set), σ_ε (`noise`, default the run's) on the
     inputs (drawn once) and σ_γ in the hidden layers: (the policy, its noiseless mean
     squared error on `data`). The samples keep their own precision (float64 from the
     optimiser, as in the outer step's regression), whatever the network's."""
@@ -155,10 +196,15 @@ def fit(setup: outer.Setup, config: ImitationConfig, pol: policy_lib.Policy, dat
     inputs, targets = jnp.asarray(data.inputs), jnp.asarray(data.targets)
     k_noise, k_pass = jax.random.split(key)
     noisy = regression.Samples(inputs + noise * jax.random.normal(k_noise, inputs.shape, inputs.dtype), targets)
-    opt_state = regression.optimizer(rconfig).init(pol.net)
-    out = _regression_pass(cfg.policy, rconfig, pol, opt_state, noisy, k_pass, 1.0, 0.0)
+    opt_state = regression.optimizer(rconfig, 1, config.final_learning_rate).init(pol.net)
+    out = _regression_pass(cfg.policy, rconfig, pol, opt_state, noisy, k_pass, 1.0, 0.0, config.final_learning_rate)
     err = float(regression.error(cfg.policy, out.policy, regression.Samples(inputs, targets)))
     return out.policy, err
+
+
+def kicks_key(key):
+    """The kicked starts' directions, from the phase's key (`imitate`)."""
+    return jax.random.fold_in(key, 1)
 
 
 class Stage(NamedTuple):
@@ -173,15 +219,20 @@ class Stage(NamedTuple):
 
 
 def imitate(segments: Segments, policy: policy_lib.Policy, key, expert: Rollouts | None = None,
-            on_stage=None) -> policy_lib.Policy:
-    """The phase: re-planning's executions (`expert`, or run here), a new network fitted
-    to them, `rounds` coupled DAgger rounds, then the last fit's policy alone on the
-    segments. `policy` gives the dtype (and is replaced); `on_stage(Stage)` after each
-    stage (progress). Returns the last fit."""
+            on_stage=None, kicked: Rollouts | None = None) -> policy_lib.Policy:
+    """The phase: re-planning's executions (`expert`, or run here) and, with
+    `config.kicked`, its executions from kicked starts (`kicked`, or run here), a new
+    network fitted to them, `rounds` coupled DAgger rounds, then the last fit's policy
+    alone on the segments. `policy` gives the dtype (and is replaced); `on_stage(Stage)`
+    after each stage (progress). Returns the last fit."""
     setup, config = segments.setup, segments.config
     pconfig, dtype = setup.config.policy, policy.norm.a_mean.dtype
     roll = segments.rollouts() if expert is None else expert
     data = samples(roll)
+    if config.kicked:
+        tube = samples(segments.kicked_rollouts(kicks_key(key)) if kicked is None else kicked)
+        data = regression.Samples(np.concatenate([data.inputs, tube.inputs]),
+                                  np.concatenate([data.targets, tube.targets]))
     if data.inputs.shape[0] == 0:
         raise FloatingPointError("imitation: every re-plan of the training segments blew up (no sample kept)")
     k_init, key = jax.random.split(key)

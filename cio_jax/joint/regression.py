@@ -46,8 +46,15 @@ class Samples(NamedTuple):
     targets: jax.Array  # [M, da]  a + a_s ε
 
 
-def optimizer(config: RegressionConfig) -> optax.GradientTransformation:
-    return optax.adam(config.learning_rate)
+def optimizer(config: RegressionConfig, steps: int | None = None,
+              final_learning_rate: float | None = None) -> optax.GradientTransformation:
+    """Adam at `config.learning_rate`; with `final_learning_rate`, its step decayed to that
+    over `steps` updates (cosine): a fit from scratch (the imitation phase's), not the
+    outer step's passes, whose optimiser state carries over from step to step."""
+    if final_learning_rate is None:
+        return optax.adam(config.learning_rate)
+    return optax.adam(optax.cosine_decay_schedule(config.learning_rate, steps,
+                                                  alpha=final_learning_rate / config.learning_rate))
 
 
 def noisy_samples(states, actions, noise, gains) -> Samples:
@@ -83,8 +90,10 @@ class PassResult(NamedTuple):
 
 
 def regression_pass(pconfig: policy_lib.PolicyConfig, rconfig: RegressionConfig, pol: policy_lib.Policy,
-                    opt_state, samples: Samples, key, alpha, eta) -> PassResult:
-    """`rconfig.epochs` epochs of minibatch SGD over `samples` (jit-able; sizes static)."""
+                    opt_state, samples: Samples, key, alpha, eta,
+                    final_learning_rate: float | None = None) -> PassResult:
+    """`rconfig.epochs` epochs of minibatch SGD over `samples` (jit-able; sizes and
+    `final_learning_rate` static); `opt_state` of `optimizer(rconfig, …, final_learning_rate)`."""
     m = samples.inputs.shape[0]
     batch = min(rconfig.batch_size, m)
     n_batches = m // batch
@@ -92,7 +101,7 @@ def regression_pass(pconfig: policy_lib.PolicyConfig, rconfig: RegressionConfig,
     perm_keys = jax.random.split(k_perm, rconfig.epochs)
     perm = jax.vmap(lambda k: jax.random.permutation(k, m)[: n_batches * batch])(perm_keys)
     perm = perm.reshape(rconfig.epochs * n_batches, batch)
-    opt = optimizer(rconfig)
+    opt = optimizer(rconfig, rconfig.epochs * n_batches, final_learning_rate)
     anchor = pol.net
     dtype = pol.norm.a_mean.dtype
     grad_fn = jax.value_and_grad(loss, argnums=1)

@@ -77,8 +77,13 @@ def _imitate(setup, ecfg, state, config, seed: int, out_dir: pathlib.Path) -> tu
         kicked_cache = out_dir / "imitation_kicked.npz"
         if kicked_cache.is_file():
             kicked = imitation.Rollouts(**dict(np.load(kicked_cache)))
-            print(f"[cio-train] imitation: re-planning's kicked executions from {kicked_cache}", flush=True)
-        else:
+            if kicked.kept.shape[0] != config.kicked:  # written with another imitation.kicked: not these draws
+                print(f"[cio-train] imitation: {kicked_cache} holds {kicked.kept.shape[0]} kicked draws, "
+                      f"not imitation.kicked={config.kicked}: re-planning them again", flush=True)
+                kicked = None
+            else:
+                print(f"[cio-train] imitation: re-planning's kicked executions from {kicked_cache}", flush=True)
+        if kicked is None:
             t1 = time.perf_counter()
             print(f"[cio-train] imitation: re-planning acts from {config.kicked} starts per segment kicked by "
                   f"{config.kick} m/s (compiling)...", flush=True)

@@ -56,13 +56,12 @@ def main():
     ap.add_argument("--tube", default=None,
                     help="kicked expert samples next to the checkpoint added to both fits (tube_cloning's "
                          "tube_expert_*.npz; every label kept, so the rows are draws × N × T in order)")
-    ap.add_argument("--size", default=None, help="LxH: hidden layers x units of the fitted networks (default: the run's)")
+    run_analysis.add_size_argument(ap)
     ap.add_argument("--keys", type=int, default=2, help="initial keys per input set (the fit-to-fit spread)")
     ap.add_argument("--sigmas", type=float, nargs="+", default=[0.0, 0.05, 0.1])
     ap.add_argument("--seeds", type=int, default=8)
     args = ap.parse_args()
     cfg, setup, ecfg, state, _ = run_analysis.load(args)
-    import dataclasses
     import time
 
     import jax
@@ -89,11 +88,7 @@ def main():
                                    np.concatenate([plain.targets, tube.targets]))
         clocked = regression.Samples(np.concatenate([clocked.inputs, np.concatenate([tube.inputs, tube_tau], 1)]),
                                      plain.targets)
-    if args.size:
-        layers, hidden = (int(v) for v in args.size.lower().split("x"))
-        pconfig = dataclasses.replace(setup.config.policy, layers=layers, hidden=hidden)
-        setup = dataclasses.replace(setup, config=dataclasses.replace(setup.config, policy=pconfig))
-    size = f"{setup.config.policy.layers}x{setup.config.policy.hidden}"
+    setup, size = run_analysis.sized(setup, args.size)
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), setup.config.alpha)
     dtype = state.policy.norm.a_mean.dtype
     result = {"checkpoint": args.checkpoint, "expert": args.expert, "tube": args.tube, "size": size,

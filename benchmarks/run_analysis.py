@@ -32,6 +32,25 @@ def write(args, name: str, result: dict) -> None:
     print(f"wrote {out}")
 
 
+def add_size_argument(ap: argparse.ArgumentParser) -> None:
+    """`--size LxH`: the fitted networks' hidden layers × units (default: the run's)."""
+    ap.add_argument("--size", default=None, help="LxH: hidden layers x units of the fitted networks (default: the run's)")
+
+
+def sized(setup, size: str | None):
+    """(the run's setup with its policy network `size` = "LxH" (None: as it is), "LxH")."""
+    import dataclasses
+
+    if size:
+        try:
+            layers, hidden = (int(v) for v in size.lower().split("x"))
+        except ValueError:
+            raise SystemExit(f"--size: LxH, e.g. 6x250, got {size!r}") from None
+        pconfig = dataclasses.replace(setup.config.policy, layers=layers, hidden=hidden)
+        setup = dataclasses.replace(setup, config=dataclasses.replace(setup.config, policy=pconfig))
+    return setup, f"{setup.config.policy.layers}x{setup.config.policy.hidden}"
+
+
 def param_rows(params, rows):
     """Task parameters (`outer.task_params`) restricted to the segments `rows` (the shared
     parts, axis None in `outer.PARAM_AXES`, kept)."""

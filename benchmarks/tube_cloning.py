@@ -6,7 +6,7 @@ every such start up to 0.3 m/s. So the data that would hold them exists. This be
 asks whether the network learns it when it is there:
 
 1. re-planning acts on every training segment from `--draws` starts kicked by `--sigma` m/s
-   (random horizontal directions; `fall_spread.kicked_runner`), its executed states and
+   (random horizontal directions; `imitation.Segments.kicked_rollouts`), its executed states and
    first actions kept by the phase's cost filter (`imitation.Segments.labelled`);
 2. two fresh networks of the run's size are fitted as the phase's first fit is
    (`imitation.fit`, its epochs): on re-planning's unperturbed executions alone (the
@@ -62,7 +62,7 @@ def main():
                     help="LM iterations of the expert's re-plans (default: the run's imitation.iterations)")
     ap.add_argument("--eval-sigmas", type=float, nargs="+", default=[0.0, 0.05, 0.1])
     ap.add_argument("--eval-seeds", type=int, default=8)
-    ap.add_argument("--size", default=None, help="LxH: hidden layers x units of the fitted networks (default: the run's)")
+    run_analysis.add_size_argument(ap)
     ap.add_argument("--reconverge", type=int, default=0,
                     help="K > 0: X̄ first replaced by K LM iterations of its own re-planning problem from its start")
     ap.add_argument("--final-learning-rate", type=float, default=None,
@@ -91,7 +91,7 @@ def main():
         tag += f"_it{args.iterations}"
     if args.reconverge:
         state = reconverged(setup, state, args.reconverge)
-    seg = imitation.Segments(setup, state, ecfg, icfg)
+    seg = imitation.Segments(setup, state, ecfg, dataclasses.replace(icfg, kicked=args.draws, kick=args.sigma))
     cache = pathlib.Path(args.checkpoint).parent / f"imitation_expert{tag}.npz"
     if cache.exists():
         expert = imitation.Rollouts(**dict(np.load(cache)))
@@ -103,14 +103,8 @@ def main():
         print(f"re-planning acts from the unperturbed starts: {int(expert.kept.sum())} samples kept, "
               f"{time.perf_counter() - t0:.0f} s", flush=True)
     base = imitation.samples(expert)
-    if args.size:
-        layers, hidden = (int(v) for v in args.size.lower().split("x"))
-        pconfig = dataclasses.replace(setup.config.policy, layers=layers, hidden=hidden)
-        fit_setup = dataclasses.replace(setup, config=dataclasses.replace(setup.config, policy=pconfig))
-    else:
-        fit_setup = setup
+    fit_setup, size = run_analysis.sized(setup, args.size)
     dtype = state.policy.norm.a_mean.dtype
-    size = f"{fit_setup.config.policy.layers}x{fit_setup.config.policy.hidden}"
     result = {"checkpoint": args.checkpoint, "sigma": args.sigma, "draws": args.draws, "size": size,
               "final_learning_rate": icfg.final_learning_rate, "fit_key": args.fit_key, "fits": []}
 
@@ -138,11 +132,7 @@ def main():
         tube = regression.Samples(**dict(np.load(tube_cache)))
     else:
         t0 = time.perf_counter()
-        run = fall_spread.kicked_runner(setup, ecfg, state, "replanning", icfg.iterations)
-        raw = run(state.x, seg.params, imitation.random_kicks(jax.random.PRNGKey(123), args.sigma, args.draws,
-                                                                N, state.x.q.dtype))
-        parts = [imitation.samples(seg.labelled(jax.tree.map(lambda a, d=d: a[d], raw))) for d in range(args.draws)]
-        tube = regression.Samples(np.concatenate([k.inputs for k in parts]), np.concatenate([k.targets for k in parts]))
+        tube = imitation.samples(seg.kicked_rollouts(jax.random.PRNGKey(123)))  # rows: draw, segment, step
         np.savez(tube_cache, **tube._asdict())
         print(f"re-planning, {what}: {tube.inputs.shape[0]} samples kept, {time.perf_counter() - t0:.0f} s",
               flush=True)

@@ -48,6 +48,28 @@ def _plot(rows, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
+def _cached_rollouts(path: pathlib.Path, what: str, valid, doing: str, compute):
+    """Rollouts read from `path` when it holds `valid` ones (a resumed run), else
+    `compute()`d (announced as `doing`) and written there."""
+    import numpy as np
+
+    from cio_jax.execution import imitation
+
+    if path.is_file():
+        cached = imitation.Rollouts(**dict(np.load(path)))
+        if valid(cached):
+            print(f"[cio-train] imitation: {what} from {path}", flush=True)
+            return cached
+        print(f"[cio-train] imitation: {path} was written with other settings: re-planning again", flush=True)
+    t0 = time.perf_counter()
+    print(f"[cio-train] imitation: {doing} (compiling)...", flush=True)
+    rollouts = compute()
+    np.savez(path, **rollouts._asdict())
+    print(f"[cio-train] imitation: {int(rollouts.kept.sum())} of {rollouts.kept.size} labels kept, "
+          f"{time.perf_counter() - t0:.0f} s", flush=True)
+    return rollouts
+
+
 def _imitate(setup, ecfg, state, config, seed: int, out_dir: pathlib.Path) -> tuple[object, list[dict]]:
     """The last phase (`imitation.epochs` > 0): the policy fitted to re-planning's
     executions of the training segments, then coupled DAgger rounds; one line per stage."""
@@ -62,35 +84,15 @@ def _imitate(setup, ecfg, state, config, seed: int, out_dir: pathlib.Path) -> tu
     t0 = time.perf_counter()
     segments = imitation.Segments(setup, state, ecfg, config)
     n = segments.own_cost.shape[0]
-    cache = out_dir / "imitation_expert.npz"
-    if cache.is_file():
-        expert = imitation.Rollouts(**dict(np.load(cache)))
-        print(f"[cio-train] imitation: re-planning's executions from {cache}", flush=True)
-    else:
-        print(f"[cio-train] imitation: re-planning acts on the {n} training segments "
-              f"({config.iterations} LM iterations a control step; compiling)...", flush=True)
-        expert = segments.rollouts()
-        np.savez(cache, **expert._asdict())
+    expert = _cached_rollouts(
+        out_dir / "imitation_expert.npz", "re-planning's executions", lambda r: True,
+        f"re-planning acts on the {n} training segments ({config.iterations} LM iterations a control step)",
+        segments.rollouts)
     key = jax.random.fold_in(jax.random.PRNGKey(seed), 3)
-    kicked = None
-    if config.kicked:
-        kicked_cache = out_dir / "imitation_kicked.npz"
-        if kicked_cache.is_file():
-            kicked = imitation.Rollouts(**dict(np.load(kicked_cache)))
-            if kicked.kept.shape[0] != config.kicked:  # written with another imitation.kicked: not these draws
-                print(f"[cio-train] imitation: {kicked_cache} holds {kicked.kept.shape[0]} kicked draws, "
-                      f"not imitation.kicked={config.kicked}: re-planning them again", flush=True)
-                kicked = None
-            else:
-                print(f"[cio-train] imitation: re-planning's kicked executions from {kicked_cache}", flush=True)
-        if kicked is None:
-            t1 = time.perf_counter()
-            print(f"[cio-train] imitation: re-planning acts from {config.kicked} starts per segment kicked by "
-                  f"{config.kick} m/s (compiling)...", flush=True)
-            kicked = segments.kicked_rollouts(imitation.kicks_key(key))
-            np.savez(kicked_cache, **kicked._asdict())
-            print(f"[cio-train] imitation: {int(kicked.kept.sum())} of {kicked.kept.size} kicked labels kept, "
-                  f"{time.perf_counter() - t1:.0f} s", flush=True)
+    kicked = None if not config.kicked else _cached_rollouts(
+        out_dir / "imitation_kicked.npz", "re-planning's kicked executions", lambda r: r.kept.shape[0] == config.kicked,
+        f"re-planning acts from {config.kicked} starts per segment kicked by {config.kick} m/s",
+        lambda: segments.kicked_rollouts(imitation.kicks_key(key)))
     walker = ch.spec.goal_space == "horizontal"
     rows = []
     log = (out_dir / "imitation.jsonl").open("w")

@@ -99,11 +99,9 @@ class Segments:
                                static_argnums=(2,))
         self._alone = jax.jit(jax.vmap(self._alone_one, in_axes=(0, outer.PARAM_AXES, None, None)),
                               static_argnums=(2,))
-
-        if config.kicked:
-            self._kicked = jax.jit(jax.vmap(jax.vmap(
-                lambda xi, p, kick: self._one(xi, kicked_start(ch, p, kick), None, None),
-                in_axes=(0, outer.PARAM_AXES, 0)), in_axes=(None, None, 0)))
+        self._kicked = jax.jit(jax.vmap(jax.vmap(
+            lambda xi, p, kick: self._one(xi, kicked_start(ch, p, kick), None, None),
+            in_axes=(0, outer.PARAM_AXES, 0)), in_axes=(None, None, 0)))
 
     def _one(self, xi, p, pconfig, pol):
         policy = None if pconfig is None else (pconfig, pol)

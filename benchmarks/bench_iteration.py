@@ -9,14 +9,17 @@ For each (N tasks, T steps) of the grid:
     `.lower(...)` and `.compile()`
     (with the persistent compilation cache on, a warm cache makes this a load time; the
     JSON says whether the cache gained entries), then the median of `--repeats` runs of
-    the compiled iteration on the same state, each ended by jax.block_until_ready;
+    the compiled iteration on the same state, each ended by jax.block_until_ready; for
+    the pair N = 32, T = 40 and 80, also 2 × `--repeats` pairs of calls in turn
+    (`interleaved_ratio`: time(T = 80) / time(T = 40) with the machine in one state);
   * reference: reference_c_fd.reference_iteration on the same state (same x and μ),
     median of `--ref-repeats` runs; for N ≥ 32 only the first `--ref-max-tasks` tasks are
     timed and the time is scaled by N / tasks (the reference is a Python loop over
     tasks, so it is linear in N; the output says when this was done).
 
-Work per iteration is not identical: batched_iterate runs solver.iterate's default
-trials = 3 (three damped solves + cost evaluations, all computed under lax.scan), while
+Work per iteration is not identical: batched_iterate runs up to solver.iterate's
+default trials = 3 damped solves + cost evaluations (a while_loop that runs while any
+task of the batch is rejected; `jax_trials_run` says how many the timed state ran), while
 the reference runs trials = 1, as asked. The JSON therefore also gives
 reference_3trials_est_ms = linearize + 3 × (solve + cost), from the reference's own time
 breakdown, and the time share of mjd_inverseFD (pure C) in the reference.
@@ -113,7 +116,7 @@ def _median_time(fn, repeats):
     return statistics.median(times), times, out
 
 
-def run_case(ch, N, T, args, cache_dir):
+def run_case(ch, N, T, args, cache_dir, keep=None):
     import jax.numpy as jnp
     import numpy as np
     import reference_c_fd as ref
@@ -152,6 +155,8 @@ def run_case(ch, N, T, args, cache_dir):
         lambda: jax.block_until_ready(compiled(state, task_b, weights, scale)), args.repeats)
     if not np.all(np.isfinite(np.asarray(new_state.cost))):
         raise FloatingPointError(f"N={N} T={T}: non-finite JAX cost")
+    if keep is not None:  # for the interleaved timing of the linear-in-T pair
+        keep[(N, T)] = lambda: jax.block_until_ready(compiled(state, task_b, weights, scale))
 
     # ---- reference on the same state (x, μ) — a subset of the tasks for large N
     k = N if N < 32 else min(N, args.ref_max_tasks)
@@ -182,6 +187,12 @@ def run_case(ch, N, T, args, cache_dir):
     est3 = statistics.median(est3_runs) * N / k
     fd_share = statistics.median(info["time_s"].get("mjd_inverseFD", 0.0) / total
                                  for total, info in zip(ref_times, infos))
+
+    # damped trials the timed iteration ran: a task accepted at trial k (from 0) leaves
+    # μ 4^k μ / 3, a rejected one ran all 3; the batch's while_loop runs its slowest task's
+    mu_ratio = np.asarray(new_state.mu) / np.asarray(state.mu)
+    per_task = np.where(np.asarray(new_state.accepted), np.rint(np.log(3.0 * mu_ratio) / np.log(4.0)) + 1, 3)
+    trials_run = int(per_task.max())
 
     # agreement of the new cost where JAX took its first trial (same μ, same step)
     mu_in, mu_out = np.asarray(state.mu)[sub], np.asarray(new_state.mu)[sub]
@@ -217,6 +228,7 @@ def run_case(ch, N, T, args, cache_dir):
         "jax_us_per_task_step": jax_s * 1e6 / (N * T),
         "reference_us_per_task_step": ref_s * 1e6 / (N * T),
         "jax_trials": 3,
+        "jax_trials_run": trials_run,
         "new_cost_rel_diff_first_trial_tasks": agree,
         "n_first_trial_tasks_compared": int(first.sum()),
     }
@@ -224,28 +236,45 @@ def run_case(ch, N, T, args, cache_dir):
 
 
 def _table(rows):
-    head = ("| N | T | JAX lower + compile (s) | JAX iter (ms) | ref iter (ms) | ref/JAX | ref 3-trial est / JAX "
+    head = ("| N | T | JAX lower + compile (s) | JAX iter (ms) | JAX trials run | ref iter (ms) | ref/JAX | ref 3-trial est / JAX "
             "| mjd_inverseFD (ms) | JAX / mjd_inverseFD | JAX µs/task·step | ref µs/task·step |")
-    sep = "|" + "---|" * 11
+    sep = "|" + "---|" * 12
     lines = [head, sep]
     for r in rows:
         star = "*" if r["reference_scaled_from_subset"] else ""
         lines.append(
             f"| {r['N']} | {r['T']} | {r['jax_lower_s']:.1f} + {r['jax_compile_s']:.1f} | {r['jax_iteration_ms']:.2f} | "
-            f"{r['reference_iteration_ms']:.1f}{star} | {r['ratio_reference_over_jax']:.1f} | "
+            f"{r['jax_trials_run']} | {r['reference_iteration_ms']:.1f}{star} | {r['ratio_reference_over_jax']:.1f} | "
             f"{r['ratio_reference3_over_jax']:.1f} | {r['reference_mjd_inverseFD_ms']:.1f}{star} | "
             f"{(r['ratio_jax_over_mjd_inverseFD'] or float('nan')):.2f} | {r['jax_us_per_task_step']:.1f} | "
             f"{r['reference_us_per_task_step']:.1f}{star} |")
     return "\n".join(lines)
 
 
-def _linear_check(rows, N=32):
+def interleaved_ratio(short, long, rounds):
+    """time(long) / time(short) from `rounds` pairs of calls in turn (each pair's ratio,
+    then their median): both see the machine in the same state, which medians of two
+    runs one after the other do not (the T = 40 iteration alone ranged 165–252 ms between
+    processes, experiments §39)."""
+    ratios, t_short, t_long = [], [], []
+    for _ in range(rounds):
+        for fn, times in ((short, t_short), (long, t_long)):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+        ratios.append(t_long[-1] / t_short[-1])
+    return {"median_of_pair_ratios": statistics.median(ratios), "rounds": rounds,
+            "short_ms_median": statistics.median(t_short) * 1e3, "long_ms_median": statistics.median(t_long) * 1e3}
+
+
+def _linear_check(rows, N=32, interleaved=None):
     by = {(r["N"], r["T"]): r for r in rows}
     if (N, 40) in by and (N, 80) in by:
         a, b = by[(N, 40)], by[(N, 80)]
-        return {"N": N,
+        return {"N": N, "jax_T80_over_T40_interleaved": interleaved,
                 "jax_T80_over_T40": b["jax_iteration_ms"] / a["jax_iteration_ms"],
                 "reference_T80_over_T40": b["reference_iteration_ms"] / a["reference_iteration_ms"],
+                "jax_trials_run_T40_T80": [a["jax_trials_run"], b["jax_trials_run"]],
                 "ideal": 2.0, "ideal_steps_81_over_41": 81 / 41}
     return None
 
@@ -288,8 +317,8 @@ def main(argv=None):
     if args.grid == "accelerator" and jax.default_backend() == "cpu":
         print("bench_iteration: --grid accelerator on the CPU (no GPU found): N = 1024 takes long", flush=True)
     machine = _machine()
-    def write(rows, complete):
-        lin = _linear_check(rows)
+    def write(rows, complete, interleaved=None):
+        lin = _linear_check(rows, interleaved=interleaved)
         result = {
             "benchmark": "one batched LM iteration (float64)",
             "character": args.character,
@@ -311,7 +340,8 @@ def main(argv=None):
             "notes": [
                 "reference times marked * are measured on the first ref_max_tasks tasks and scaled "
                 "linearly by N / tasks (the reference is a sequential loop over tasks)",
-                "JAX iterate does 3 damped trials per iteration (all evaluated under lax.scan); the "
+                "JAX iterate runs up to 3 damped trials (a while_loop, while any task is rejected: "
+                "jax_trials_run says how many the timed state ran); the "
                 "reference does ref_trials; reference_3trials_est_ms adds the measured solve+cost "
                 "time twice more",
                 "jax_lower_s is tracing + lowering (never cached); jax_compile_s is XLA's compile, a "
@@ -331,13 +361,19 @@ def main(argv=None):
               f"jax {machine['jax']} on {machine['jax_backend']}, mujoco {machine['mujoco']}; "
               "load average at start " + (", ".join(f"{x:.2f}" for x in machine["loadavg_at_start"])
                                           if machine["loadavg_at_start"] else "n/a") + " (1, 5, 15 min).", "",
-              f"JAX: median of {args.repeats} runs of the compiled jit(vmap(iterate)) (trials=3). "
+              f"JAX: median of {args.repeats} runs of the compiled jit(vmap(iterate)) (up to 3 trials; the "
+              "column says how many the timed state ran). "
               f"Reference: median of {args.ref_repeats} runs of the C+FD iteration (trials={args.ref_trials}); "
               "* = timed on a subset of tasks and scaled linearly. Per task·step = time / (N T).", "",
               table, ""]
         if lin:
+            if interleaved:
+                md.append(f"Linear in T, interleaved (N = {lin['N']}, {interleaved['rounds']} pairs of calls in turn): "
+                          f"time(T=80)/time(T=40) = {interleaved['median_of_pair_ratios']:.2f} (JAX; the pairs' median; "
+                          f"{interleaved['short_ms_median']:.1f} and {interleaved['long_ms_median']:.1f} ms).")
             md.append(f"Linear in T (N = {lin['N']}): time(T=80)/time(T=40) = {lin['jax_T80_over_T40']:.2f} (JAX), "
-                      f"{lin['reference_T80_over_T40']:.2f} (reference); ideal 2 (81/41 = 1.98 in steps).")
+                      f"{lin['reference_T80_over_T40']:.2f} (reference); ideal 2 (81/41 = 1.98 in steps); JAX's damped "
+                      f"trials run at T = 40 and 80: {lin['jax_trials_run_T40_T80']} (up to 3).")
             md.append("")
         (out / "iteration.md").write_text("\n".join(md))
         return lin, table, md
@@ -348,8 +384,9 @@ def main(argv=None):
     # run cut short still answers the main questions (results are written after each case)
     cases = sorted(((N, T) for T in Ts for N in Ns),
                    key=lambda c: (not (c[0] == 32 and c[1] in (40, 80)), c[1] != 40, c[1], c[0]))
+    keep = {}
     for N, T in cases:
-        row = run_case(ch, N, T, args, cache_dir)
+        row = run_case(ch, N, T, args, cache_dir, keep)
         rows.append(row)
         scaled = f" (scaled from {row['reference_tasks_timed']} tasks)" if row["reference_scaled_from_subset"] else ""
         print(f"N={N:3d} T={T:3d}: lower {row['jax_lower_s']:.1f} s + compile {row['jax_compile_s']:.1f} s "
@@ -358,11 +395,14 @@ def main(argv=None):
               f"{scaled}"
               f", ratio {row['ratio_reference_over_jax']:.1f}", flush=True)
         write(rows, False)  # keep partial results if the run is cut short
-    lin, table, md = write(rows, True)
+    interleaved = None
+    if (32, 40) in keep and (32, 80) in keep:
+        interleaved = interleaved_ratio(keep[(32, 40)], keep[(32, 80)], 2 * args.repeats)
+    lin, table, md = write(rows, True, interleaved)
     print()
     print(table)
     if lin:
-        print(md[-2])
+        print("\n".join(md[-3 if interleaved else -2:-1]))
     print(f"\nwrote {args.out}/iteration.json and {args.out}/iteration.md")
 
 

@@ -96,6 +96,20 @@ def _jit(fn, name: str, export_key: str | None):
     return jax.jit(fn) if export_key is None else exported.cached(fn, name, export_key)
 
 
+def initial_state(x0: Trajectory, mu0: float, dtype) -> solver.SolverState:
+    """The batch's LM state before its first iteration, made without a program: the cost
+    unset (inf: the first iteration linearises at x0 and measures it there), damping
+    `mu0`. The compiled iteration is then the only program a run needs (`init` is one
+    more compile: 8 s of a cold `cio-optimize experiment=biped`)."""
+    n = jax.tree.leaves(x0)[0].shape[0]
+    unset = jnp.full((n,), jnp.inf, dtype)
+    state = solver.SolverState(x=x0, cost=unset, mu=jnp.full((n,), mu0, dtype), gradient_norm=unset,
+                               accepted=jnp.ones((n,), bool))
+    # committed to a device, as the iteration's own outputs are: a call with only
+    # uncommitted arguments is a different program to jit (compiled twice otherwise)
+    return jax.device_put(state, jax.local_devices()[0])
+
+
 def optimize_tasks(problem: solver.BandedLeastSquares, ch: Character, tasks: TaskData,
                    weights: CostWeights = CostWeights(), iterations: int = 100,
                    continuation_start: float = 1.0, ramp_iterations: int = 0, mu0: float = 1e-2,
@@ -116,8 +130,10 @@ def optimize_tasks(problem: solver.BandedLeastSquares, ch: Character, tasks: Tas
         x0 = initial_trajectories(ch, tasks, horizon, int(problem.tangent_size - trajectory.tangent_size(ch, 0)))
     init, step = compiled_steps(problem, export_key)
     dtype = tasks.goal.dtype
-    scale0 = continuation(0, continuation_start, ramp_iterations)
-    state = init(x0, tasks, weights, jnp.asarray(scale0, dtype), jnp.asarray(mu0, dtype))
+    if iterations == 0:  # the costs of x0 (the only case that needs init's program)
+        scale0 = continuation(0, continuation_start, ramp_iterations)
+        return init(x0, tasks, weights, jnp.asarray(scale0, dtype), jnp.asarray(mu0, dtype))
+    state = initial_state(x0, mu0, dtype)
     for k in range(iterations):
         scale = continuation(k, continuation_start, ramp_iterations)
         state = step(state, tasks, weights, jnp.asarray(scale, dtype))

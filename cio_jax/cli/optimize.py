@@ -50,7 +50,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     prob = problem.make_problem(ch, cfg.horizon)
     # the traced program is kept beside the compilation cache: a warm run skips tracing (cio_jax/exported.py)
     export_key = f"{exported.character_key(ch)}|horizon={cfg.horizon}" if cfg.export else None
-    init, step = problem.compiled_steps(prob, export_key)
+    _, step = problem.compiled_steps(prob, export_key)
     x0 = problem.initial_trajectories(ch, task_data, cfg.horizon)
     dtype = task_data.goal.dtype
     scalar = jnp.asarray(1.0, dtype)
@@ -58,8 +58,7 @@ def run(cfg: DictConfig, out_dir: pathlib.Path) -> dict:
     print(f"[cio-optimize] {ch.name}: N={cfg.n_tasks} tasks, T={cfg.horizon} steps of {ch.dt * 1e3:.0f} ms, "
           f"{cfg.iterations} iterations; compiling...", flush=True)
     t0 = time.perf_counter()
-    state0 = init.lower(x0, task_data, weights, scalar, scalar).compile()(x0, task_data, weights, scalar, scalar)
-    step.lower(state0, task_data, weights, scalar).compile()
+    step.lower(problem.initial_state(x0, cfg.mu0, dtype), task_data, weights, scalar).compile()
     compile_s = time.perf_counter() - t0
     print(f"[cio-optimize] compiled in {compile_s:.1f} s", flush=True)
 

@@ -1,7 +1,8 @@
 # @package _global_
 # Sized for the 30-minute budget on 2 CPU cores: N = 16 segments, 250 outer steps of
 # 2 LM iterations (125 of plain CIO = 250 LM iterations, as cio-optimize, then 125 joint).
-# Measured alone: 21 min 53 s in all (compile 323 s).
+# Measured alone from an empty cache (experiments §39): 24 min 44 s in all (compile 61 s,
+# 250 steps 276 s, the imitation phase 1147 s).
 n_trials: 4
 n_branches: 3
 outer_iterations: 250
@@ -9,7 +10,11 @@ outer:
   warmup: 125
   order: simultaneous   # measured (runs/train_biped_v3): 3.9 s a step instead of 7.6-8.4 s
   gains_every: 5
+policy:
+  layers: 6             # experiments §39: with the kicked data below, 1 of 16 falls (3 x 250: 3 of 16)
 imitation:              # the last phase: the policy fitted to re-planning's executions (execution/imitation.py)
-  epochs: 1000          # experiments §29, at these defaults: the clone falls in 5-6 of 16 training segments;
-  iterations: 10        # rounds of α = 1000-coupled labels at the policy's own states: 2-3, 1, 2 of 16 falls,
-  rounds: 3             # 3-5, 7, 9 of 16 within 0.2 m of the goal (each round ~6 min; the phase ~25 min)
+  epochs: 1000          # §39, at these defaults: the first fit falls in 4 of 16 training segments; rounds of
+  iterations: 10        # α = 1000-coupled labels at the policy's own states take it to 0, 0, then 1 of 16
+  rounds: 3             # (2, 4, 8, then 5 of 16 within 0.2 m of the goal; each round ~3 min)
+  kicked: 4             # §38-39: re-planning's executions from 4 starts per segment kicked by 0.1 m/s
+  final_learning_rate: 1.0e-5   # the fit's step decayed by a cosine (§38: halves the train error on kicked data)

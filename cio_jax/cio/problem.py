@@ -99,8 +99,9 @@ def _jit(fn, name: str, export_key: str | None):
 def initial_state(x0: Trajectory, mu0: float, dtype) -> solver.SolverState:
     """The batch's LM state before its first iteration, made without a program: the cost
     unset (inf: the first iteration linearises at x0 and measures it there), damping
-    `mu0`. The compiled iteration is then the only program a run needs (`init` is one
-    more compile: 8 s of a cold `cio-optimize experiment=biped`)."""
+    `mu0`. The compiled iteration is then the only program a run needs (with `init`'s
+    too, a cold `cio-optimize experiment=biped` compiled in 18.3 s instead of 16.0 s,
+    experiments §39)."""
     n = jax.tree.leaves(x0)[0].shape[0]
     unset = jnp.full((n,), jnp.inf, dtype)
     state = solver.SolverState(x=x0, cost=unset, mu=jnp.full((n,), mu0, dtype), gradient_norm=unset,

@@ -11,7 +11,7 @@ outer:
   order: simultaneous   # measured (runs/train_biped_v3): 3.9 s a step instead of 7.6-8.4 s
   gains_every: 5
 policy:
-  layers: 6             # experiments §39: with the kicked data below, 1 of 16 falls (3 x 250: 3 of 16)
+  layers: 6             # experiments §39: with the kicked data below, 1, 2, 2 of 16 falls on seeds 0-2 (3 x 250, seed 0: 3)
 imitation:              # the last phase: the policy fitted to re-planning's executions (execution/imitation.py)
   epochs: 1000          # §39, at these defaults: the first fit falls in 4 of 16 training segments; rounds of
   iterations: 10        # α = 1000-coupled labels at the policy's own states take it to 0, 0, then 1 of 16

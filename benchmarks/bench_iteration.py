@@ -151,12 +151,14 @@ def run_case(ch, N, T, args, cache_dir, keep=None):
         state = jax.block_until_ready(compiled(state, task_b, weights, scale))
     # first call after compile (allocation, thread pool warm-up): not timed
     jax.block_until_ready(compiled(state, task_b, weights, scale))
-    jax_s, jax_times, new_state = _median_time(
-        lambda: jax.block_until_ready(compiled(state, task_b, weights, scale)), args.repeats)
+    def call():
+        return jax.block_until_ready(compiled(state, task_b, weights, scale))
+
+    jax_s, jax_times, new_state = _median_time(call, args.repeats)
     if not np.all(np.isfinite(np.asarray(new_state.cost))):
         raise FloatingPointError(f"N={N} T={T}: non-finite JAX cost")
     if keep is not None:  # for the interleaved timing of the linear-in-T pair
-        keep[(N, T)] = lambda: jax.block_until_ready(compiled(state, task_b, weights, scale))
+        keep[(N, T)] = call
 
     # ---- reference on the same state (x, μ) — a subset of the tasks for large N
     k = N if N < 32 else min(N, args.ref_max_tasks)
@@ -195,8 +197,7 @@ def run_case(ch, N, T, args, cache_dir, keep=None):
     trials_run = int(per_task.max())
 
     # agreement of the new cost where JAX took its first trial (same μ, same step)
-    mu_in, mu_out = np.asarray(state.mu)[sub], np.asarray(new_state.mu)[sub]
-    first = np.isclose(mu_out, mu_in / 3.0, rtol=1e-9) & np.asarray(new_state.accepted)[sub]
+    first = per_task[sub] == 1
     jax_cost = np.asarray(new_state.cost)[sub]
     agree = (float(np.max(np.abs(ref_cost[first] - jax_cost[first]) / np.abs(jax_cost[first])))
              if first.any() else None)

@@ -16,7 +16,8 @@ median as a ratio to the base's:
         "outer.order=simultaneous" -- experiment=swimmer
 
 With `--chunks`, only the whole outer step is timed, once for each task chunk of
-`devices.over_tasks` (CIO_JAX_TASK_CHUNK; 0: one vmap over all tasks), in the same process:
+`devices.over_tasks` (CIO_JAX_TASK_CHUNK; 0: one vmap over all tasks), in the same process,
+then all of them again called in turn (`median_in_turn_s`, `ratio_to_first_in_turn`):
 
     python benchmarks/outer_step_parts.py --repeats 3 --chunks 0 4 8 -- experiment=swimmer n_trials=32
 """
@@ -27,7 +28,7 @@ import argparse
 import json
 import pathlib
 
-from timing import timed
+from timing import in_turn, timed
 
 
 def main():
@@ -106,18 +107,26 @@ def compare_variants(args, out):
 def compare_chunks(args, out):
     import os
 
+    import jax
+
     from cio_jax import devices
     from cio_jax.joint import outer
 
     setup, state, params, key = coupled_inputs(list(args.overrides))
-    rows = {}
+    rows, calls = {}, {}
     for chunk in args.chunks:
         os.environ[devices.ENV_TASK_CHUNK] = str(chunk)  # read when the step is traced
-        rows[str(chunk)] = timed(f"chunk {chunk}", lambda st, k: outer.outer_step(setup, st, k), (state, key),
-                                 args.repeats)[0]
-    base = rows[str(args.chunks[0])]["median_s"]
-    for row in rows.values():
-        row["ratio_to_first"] = row["median_s"] / base
+        rows[str(chunk)], compiled = timed(f"chunk {chunk}", lambda st, k: outer.outer_step(setup, st, k),
+                                           (state, key), args.repeats)
+        calls[str(chunk)] = lambda c=compiled: jax.block_until_ready(c(state, key))
+    for name, median_s in in_turn(calls, args.repeats).items():
+        rows[name]["median_in_turn_s"] = median_s
+    base = rows[str(args.chunks[0])]
+    for name, row in rows.items():
+        row["ratio_to_first"] = row["median_s"] / base["median_s"]
+        row["ratio_to_first_in_turn"] = row["median_in_turn_s"] / base["median_in_turn_s"]
+        print(f"chunk {name}: {row['median_in_turn_s'] * 1e3:.1f} ms in turn, "
+              f"{row['ratio_to_first_in_turn']:.3f} of chunk {args.chunks[0]}'s")
     write(out, {"overrides": list(args.overrides), "n_segments": int(state.mu.shape[0]), "chunks": rows})
 
 

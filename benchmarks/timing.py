@@ -25,3 +25,18 @@ def timed(name, fn, inputs, repeats):
     print(f"{name:22s} compile {compile_s:7.1f} s   run {row['median_s'] * 1e3:9.2f} ms (median of {repeats})",
           flush=True)
     return row, compiled
+
+
+def in_turn(calls, rounds):
+    """The median time of each of `calls` ({name: f()}, each ended by
+    `jax.block_until_ready`), called in turn `rounds` times (one warm-up round first): the
+    load of a shared machine falls on every call alike. Returns {name: median_s}."""
+    for f in calls.values():
+        f()
+    times = {name: [] for name in calls}
+    for _ in range(rounds):
+        for name, f in calls.items():
+            t0 = time.perf_counter()
+            f()
+            times[name].append(time.perf_counter() - t0)
+    return {name: statistics.median(ts) for name, ts in times.items()}

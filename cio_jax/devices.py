@@ -23,13 +23,20 @@ device and the batch unsplit. It has no
 effect when JAX's backend was started before `cio_jax` was imported, or when XLA_FLAGS
 already names a device count.
 
-Chunks: on each device the vmap runs `task_chunk()` tasks at a time (a `lax.map` over
-chunks, the batch padded to a multiple of the chunk). A vmap over all N tasks makes every
-intermediate of a stage N times one task's (a dynamics Jacobian's per-window temporaries:
-tens of MB at N = 32), far beyond the CPU's caches; a few tasks at a time keep them in
-cache. CIO_JAX_TASK_CHUNK=<k> sets the chunk, 0 one vmap over the whole batch. A batch of
-at most `MIN_CHUNKS` chunks stays one vmap: there the loop cost more compile time than it
-saved (the demo's 8 swimmer tasks: 142 s against 111 s, for 3 s less training).
+Chunks: on each device the vmap runs `task_chunk(working_set)` tasks at a time (a
+`lax.map` over chunks, the batch padded to a multiple of the chunk). A vmap over all N
+tasks makes every intermediate of a stage N times one task's (a dynamics Jacobian's
+per-window temporaries: tens of MB at N = 32), far beyond the CPU's caches; a few tasks at
+a time keep them in cache. The chunk is `DEFAULT_TASK_CHUNK` tasks, and one task when one
+task's working set (its linearisation's window products, `solver.task_working_set`) is
+above `ONE_TASK_ABOVE_BYTES`: the biped's are 2.5–9.4 MB, the swimmer's 0.6–1.7 MB, and
+chunks of one run the biped's LM iteration 1.2–1.4× and its outer step 1.29× faster than
+chunks of four, the swimmer's outer step 1.08–1.19× slower (experiments §40). One task per
+chunk also runs each task's damping trials alone (the batched trial loop runs while any
+task of its chunk is rejected). CIO_JAX_TASK_CHUNK=<k> sets the chunk for every stage, 0
+one vmap over the whole batch. A batch of at most `MIN_CHUNKS` chunks stays one vmap:
+there the loop cost more compile time than it saved (the demo's 8 swimmer tasks: 142 s
+against 111 s, for 3 s less training).
 
 A jitted function whose body uses `over_tasks` runs on all devices, so its array
 arguments must be on all of them; `on_mesh(jitted)` moves arguments that live on one
@@ -55,6 +62,7 @@ ENV_HOST_DEVICES = "CIO_JAX_HOST_DEVICES"
 ENV_TASK_CHUNK = "CIO_JAX_TASK_CHUNK"
 ENV_DISTRIBUTED = "CIO_JAX_DISTRIBUTED"
 DEFAULT_TASK_CHUNK = 4  # measured: swimmer outer step 1.35 → 1.25 s at N = 32, 8.1 → 6.3 s at N = 128
+ONE_TASK_ABOVE_BYTES = 2 * 2**20  # a task whose working set is larger runs alone (experiments §40)
 MIN_CHUNKS = 4  # smaller batches stay one vmap: the demo's 8 tasks compiled in 142 s in chunks, 111 s without
 
 
@@ -137,12 +145,13 @@ def _per_task(fn, axes, arg):
     return jax.tree.map(lambda ax, a: a if ax is None else fn(a), axes, arg, is_leaf=_is_none)
 
 
-def task_chunk() -> int:
-    """Tasks per vmapped chunk in `over_tasks`: $CIO_JAX_TASK_CHUNK, else `DEFAULT_TASK_CHUNK`;
-    0 vmaps the whole batch at once."""
+def task_chunk(working_set: int | None = None) -> int:
+    """Tasks per vmapped chunk in `over_tasks`: $CIO_JAX_TASK_CHUNK when set (0 vmaps the
+    whole batch at once); else 1 when one task's `working_set` (bytes) is above
+    `ONE_TASK_ABOVE_BYTES`, `DEFAULT_TASK_CHUNK` otherwise."""
     chosen = os.environ.get(ENV_TASK_CHUNK, "").strip()
     if not chosen:
-        return DEFAULT_TASK_CHUNK
+        return 1 if working_set is not None and working_set > ONE_TASK_ABOVE_BYTES else DEFAULT_TASK_CHUNK
     if not chosen.isdigit():
         raise ValueError(f"{ENV_TASK_CHUNK}: must be an integer >= 0 (0: no chunks), got {chosen!r}")
     return int(chosen)
@@ -206,11 +215,12 @@ def _in_chunks(batched, in_axes, chunk):
     return run
 
 
-def over_tasks(fn, in_axes=0):
-    """`jax.vmap(fn, in_axes)` (outputs on axis 0), evaluated `task_chunk()` tasks at a time
-    and split over `task_mesh()` when there is one. `in_axes`: as for vmap, with 0 or None
-    per leaf (0: per task, None: shared)."""
-    batched = _in_chunks(jax.vmap(fn, in_axes=in_axes), in_axes, task_chunk())
+def over_tasks(fn, in_axes=0, working_set: int | None = None):
+    """`jax.vmap(fn, in_axes)` (outputs on axis 0), evaluated `task_chunk(working_set)` tasks
+    at a time and split over `task_mesh()` when there is one. `in_axes`: as for vmap, with
+    0 or None per leaf (0: per task, None: shared); `working_set`: one task's bytes
+    (`solver.task_working_set` of the trajectory problem), None when unknown."""
+    batched = _in_chunks(jax.vmap(fn, in_axes=in_axes), in_axes, task_chunk(working_set))
 
     def run(*args):
         mesh = task_mesh()

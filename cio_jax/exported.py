@@ -58,7 +58,8 @@ def _digest(name: str, key: str, in_tree, specs) -> str:
     import jaxlib
 
     for part in (FORMAT, name, key, in_tree, [(s.shape, str(s.dtype), s.weak_type) for s in specs],
-                 source_digest(), jax.__version__, jaxlib.__version__, jax.default_backend(), jax.config.jax_enable_x64):
+                 source_digest(), jax.__version__, jaxlib.__version__, jax.default_backend(), jax.config.jax_enable_x64,
+                 os.environ.get("CIO_JAX_TASK_CHUNK", "")):  # the chunks are in the program
         h.update(repr(part).encode())
         h.update(b"\0")
     return h.hexdigest()[:24]

@@ -163,3 +163,43 @@ def test_chunked_over_tasks_equals_vmap(monkeypatch):
     monkeypatch.setenv(devices.ENV_TASK_CHUNK, "few")
     with pytest.raises(ValueError, match="CIO_JAX_TASK_CHUNK: must be an integer >= 0"):
         devices.task_chunk()
+
+
+def test_task_chunk_from_the_working_set(monkeypatch):
+    """Unset, the chunk is `DEFAULT_TASK_CHUNK` tasks, and one task when one task's working
+    set is above `ONE_TASK_ABOVE_BYTES`; $CIO_JAX_TASK_CHUNK wins over both."""
+    monkeypatch.delenv(devices.ENV_TASK_CHUNK, raising=False)
+    limit = devices.ONE_TASK_ABOVE_BYTES
+    assert devices.task_chunk() == devices.DEFAULT_TASK_CHUNK
+    assert devices.task_chunk(limit) == devices.DEFAULT_TASK_CHUNK
+    assert devices.task_chunk(limit + 1) == 1
+    monkeypatch.setenv(devices.ENV_TASK_CHUNK, "3")
+    assert devices.task_chunk(limit + 1) == 3 and devices.task_chunk(0) == 3
+
+
+def test_task_working_set_is_the_assemblys_window_products():
+    """`solver.task_working_set` counts the bytes of the [K, a, a] window products that
+    `assemble` forms per term: equal, byte for byte, to the products of the shapes that
+    `term_jacobian` returns (traced with `jax.eval_shape`, nothing computed)."""
+    import jax
+    import jax.numpy as jnp
+
+    from cio_jax import solver
+    from cio_jax.cio import problem, tasks
+    from cio_jax.cio.costs import CostParams, CostWeights
+    from cio_jax.model.character import load_character
+    from cio_jax.model.characters import spec_by_name
+
+    ch = load_character(spec_by_name("biped"))
+    prob = problem.make_problem(ch, 6)
+    task = jax.tree.map(lambda a: a[0], tasks.sample_tasks(ch, jax.random.PRNGKey(0), 1))
+    x = jax.tree.map(lambda a: a[0], problem.initial_trajectories(ch, jax.tree.map(lambda a: a[None], task), 6))
+    params = CostParams(task, CostWeights(), jnp.asarray(1.0, x.q.dtype))
+    expected = 0
+    for term in prob.terms:
+        _, jac = jax.eval_shape(lambda xi, t=term: solver.term_jacobian(prob, t, xi, params), x)
+        k, _, a = jac.shape
+        expected += k * a * a * jac.dtype.itemsize
+    assert x.q.dtype == jnp.float64 and solver.task_working_set(prob) == expected
+    # the biped's is above the one-task limit at the horizons it trains on (T = 40)
+    assert solver.task_working_set(problem.make_problem(ch, 40)) > devices.ONE_TASK_ABOVE_BYTES

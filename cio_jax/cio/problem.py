@@ -69,14 +69,16 @@ def batched_iterate(problem: solver.BandedLeastSquares, export_key: str | None =
     def one(state, task, weights, scale):
         return solver.iterate(problem, state, CostParams(task, weights, scale))
 
-    return devices.on_mesh(_jit(devices.over_tasks(one, in_axes=(0, 0, None, None)), "lm_iterate", export_key))
+    return devices.on_mesh(_jit(devices.over_tasks(one, in_axes=(0, 0, None, None),
+                                                   working_set=solver.task_working_set(problem)), "lm_iterate", export_key))
 
 
 def batched_init(problem: solver.BandedLeastSquares, export_key: str | None = None):
     def one(x, task, weights, scale, mu):
         return solver.init(problem, x, CostParams(task, weights, scale), mu)
 
-    return devices.on_mesh(_jit(devices.over_tasks(one, in_axes=(0, 0, None, None, None)), "lm_init", export_key))
+    return devices.on_mesh(_jit(devices.over_tasks(one, in_axes=(0, 0, None, None, None),
+                                                   working_set=solver.task_working_set(problem)), "lm_init", export_key))
 
 
 def initial_trajectories(ch: Character, tasks: TaskData, horizon: int, n_memory: int = 0) -> Trajectory:

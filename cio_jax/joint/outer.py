@@ -93,6 +93,11 @@ def coupling_weight(setup: Setup, iteration) -> jax.Array:
     return jnp.where(coupled, jnp.asarray(setup.config.alpha), 0.0)
 
 
+def _working_set(setup: Setup) -> int:
+    """One task's bytes in the batched stages: they run in chunks sized by it (`devices.task_chunk`)."""
+    return solver.task_working_set(setup.problem)
+
+
 def trajectory_optimisation(setup: Setup, x, mu, params, lin=None) -> solver.SolverState:
     """`to_iterations` LM iterations of every task (vmapped); the first one from `lin`
     (the linearisations at x) when given."""
@@ -110,18 +115,20 @@ def trajectory_optimisation(setup: Setup, x, mu, params, lin=None) -> solver.Sol
         st, _ = jax.lax.scan(lambda s, _: (solver.iterate(prob, s, p), None), st, None, length=n)
         return st
 
-    return devices.over_tasks(one, in_axes=(0, 0, PARAM_AXES, 0))(x, mu, params, lin)  # lin None: an empty pytree
+    batched = devices.over_tasks(one, in_axes=(0, 0, PARAM_AXES, 0), working_set=_working_set(setup))
+    return batched(x, mu, params, lin)  # lin None: an empty pytree
 
 
 def linearize(setup: Setup, x, params) -> solver.Linearization:
     """Every task's linearisation at x (vmapped)."""
-    return devices.over_tasks(lambda xi, p: solver.linearize(setup.problem, xi, p), in_axes=(0, PARAM_AXES))(x, params)
+    return devices.over_tasks(lambda xi, p: solver.linearize(setup.problem, xi, p), in_axes=(0, PARAM_AXES),
+                              working_set=_working_set(setup))(x, params)
 
 
 def factors(setup: Setup, x, params, lin=None):
     """Cholesky factors of every task's JᵀJ at x (`lin`: the linearisations at x, or None)."""
     return devices.over_tasks(lambda xi, p, li: solver.hessian_factor(setup.problem, xi, p, lin=li),
-                              in_axes=(0, PARAM_AXES, 0))(x, params, lin)
+                              in_axes=(0, PARAM_AXES, 0), working_set=_working_set(setup))(x, params, lin)
 
 
 def gains(setup: Setup, state: TrainState, x, params, factors_at_x) -> jax.Array:
@@ -131,7 +138,8 @@ def gains(setup: Setup, state: TrainState, x, params, factors_at_x) -> jax.Array
     if not cfg.use_gains:
         return jnp.zeros_like(state.gains)
     task_gains = lambda xi, p, f: gains_lib.feedback_gains(setup.problem, setup.ch, xi, p, f, cfg.lam)  # noqa: E731
-    compute = lambda: devices.over_tasks(task_gains, in_axes=(0, PARAM_AXES, 0))(x, params, factors_at_x())  # noqa: E731
+    compute = lambda: devices.over_tasks(task_gains, in_axes=(0, PARAM_AXES, 0),
+                                          working_set=_working_set(setup))(x, params, factors_at_x())  # noqa: E731
     if cfg.gains_every == 1:
         return compute()
     # a real branch (the predicate is one scalar): the skipped steps cost nothing

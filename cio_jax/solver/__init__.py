@@ -13,6 +13,7 @@ from cio_jax.solver.least_squares import (
     hessian_factor,
     linearize,
     retract_all,
+    task_working_set,
     term_costs,
     term_jacobian,
     window_jacobian,
@@ -22,6 +23,6 @@ from cio_jax.solver.levenberg_marquardt import Solution, SolverState, damped, in
 
 __all__ = [
     "BandedLeastSquares", "Linearization", "Params", "Solution", "SolverState", "Step", "WindowTerm", "assemble", "cost", "damped",
-    "gradient_derivative", "hessian_factor", "init", "iterate", "linearize", "retract_all", "solve", "term_costs",
-    "term_jacobian", "window_jacobian", "window_live_jacobian",
+    "gradient_derivative", "hessian_factor", "init", "iterate", "linearize", "retract_all", "solve", "task_working_set",
+    "term_costs", "term_jacobian", "window_jacobian", "window_live_jacobian",
 ]

@@ -110,6 +110,14 @@ def _live_lengths(term: WindowTerm, n: int) -> list[int]:
     return [int(np.flatnonzero(row)[-1]) + 1 if row.any() else 0 for row in mask]
 
 
+def task_working_set(problem: BandedLeastSquares, itemsize: int = 8) -> int:
+    """Bytes of one task's window products JᵀJ in `assemble` (Σ over terms of K × a²,
+    float64), the largest temporaries of its linearisation: `devices.task_chunk` sizes the
+    batch's chunks by it (biped 2.5 MB at T = 40, 9.4 MB with cio-train's policy terms;
+    swimmer 0.6 and 1.7 MB)."""
+    return sum(len(t.starts) * sum(_live_lengths(t, problem.tangent_size)) ** 2 * itemsize for t in problem.terms)
+
+
 def window_live_jacobian(problem, term, window, start, params):
     """Residual [m] and its Jacobian [m, a] on the window's live columns: for each window
     step i the first `_live_lengths[i]` tangent entries, concatenated (a = their sum; the

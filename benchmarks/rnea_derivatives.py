@@ -7,7 +7,7 @@ The old rule pushed nq + nv forward-mode directions through the whole pass
 the baseline. For each character, N = `--tasks` tasks of cio-optimize's experiment,
 T = `--horizon`, trajectories from the standing initialisation moved by a small random
 tangent (the values do not change the work): `solver.term_jacobian` of the dynamics term
-over the N tasks (`devices.over_tasks`), old rule then new, compile time apart, medians of
+over the N tasks (`devices.over_tasks`, in the solver's chunks), old rule then new, compile time apart, medians of
 `--repeats` calls after one warm-up, each ended by `jax.block_until_ready`; then both again
 alternating call by call (`--repeats` pairs: on a shared machine the load then falls on
 both alike), and the largest difference of the two Jacobians relative to their largest
@@ -143,7 +143,8 @@ def main():
         one = jnp.asarray(1.0, dtype)
 
         def jacobian():  # a new function for each rule: jit caches traces by function
-            return devices.over_tasks(lambda xx, task: solver.term_jacobian(prob, term, xx, CostParams(task, weights, one)))
+            return devices.over_tasks(lambda xx, task: solver.term_jacobian(prob, term, xx, CostParams(task, weights, one)),
+                                      working_set=solver.task_working_set(prob))  # chunked as the solver is
 
         print(f"{name}: N={args.tasks}, T={args.horizon}, nq={ch.nq}, nv={ch.nv}, {len(term.starts)} windows "
               f"per task, {len(jax.devices())} device(s)", flush=True)

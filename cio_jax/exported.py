@@ -7,8 +7,8 @@ used like `jax.jit(fn)`, writes the lowered program (StableHLO, `jax.export.Expo
 keyed by everything the program depends on:
 
     name, key (the caller's static description: character, horizon, …), the arguments'
-    pytree structure, shapes and dtypes, the source of every cio_jax module, and the
-    versions of jax and jaxlib,
+    pytree structure, shapes and dtypes, the source of every cio_jax module, the
+    versions of jax and jaxlib, and $CIO_JAX_TASK_CHUNK (the task chunks are in the program),
 
 and on the next run reads it back and calls it (`Exported.call`), whose compile then hits
 the persistent cache. A key the caller forgot would reuse a wrong program: `key` must name
@@ -27,6 +27,8 @@ import pathlib
 import pickle
 
 import jax
+
+from cio_jax import devices
 
 FORMAT = 1  # bump when the file layout changes
 
@@ -59,7 +61,7 @@ def _digest(name: str, key: str, in_tree, specs) -> str:
 
     for part in (FORMAT, name, key, in_tree, [(s.shape, str(s.dtype), s.weak_type) for s in specs],
                  source_digest(), jax.__version__, jaxlib.__version__, jax.default_backend(), jax.config.jax_enable_x64,
-                 os.environ.get("CIO_JAX_TASK_CHUNK", "")):  # the chunks are in the program
+                 os.environ.get(devices.ENV_TASK_CHUNK, "")):  # a set chunk is another program
         h.update(repr(part).encode())
         h.update(b"\0")
     return h.hexdigest()[:24]

@@ -63,6 +63,20 @@ def test_another_key_or_shape_is_another_program(folder):
     assert len(list(folder.glob("toy-*.exported"))) == 3
 
 
+def test_a_set_task_chunk_is_another_program(folder, monkeypatch):
+    """$CIO_JAX_TASK_CHUNK changes the batched programs (devices.over_tasks), so it is in
+    the key: a run with it set does not read the export of a run without."""
+    from cio_jax import devices
+
+    fn, _ = _counted()
+    c = Carry(jnp.zeros(3), jnp.asarray(0))
+    monkeypatch.delenv(devices.ENV_TASK_CHUNK, raising=False)
+    exported.cached(fn, "toy", "k")(c, jnp.asarray(1.0))
+    monkeypatch.setenv(devices.ENV_TASK_CHUNK, "2")
+    exported.cached(fn, "toy", "k")(c, jnp.asarray(1.0))
+    assert len(list(folder.glob("toy-*.exported"))) == 2
+
+
 def test_a_damaged_file_is_exported_again(folder):
     fn, traces = _counted()
     args = (Carry(jnp.ones(2), jnp.asarray(0)), jnp.asarray(2.0))

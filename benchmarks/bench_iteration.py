@@ -257,13 +257,11 @@ def interleaved_ratio(short, long, rounds):
     then their median): both see the machine in the same state, which medians of two
     runs one after the other do not (the T = 40 iteration alone ranged 165–252 ms between
     processes, experiments §39)."""
-    ratios, t_short, t_long = [], [], []
-    for _ in range(rounds):
-        for fn, times in ((short, t_short), (long, t_long)):
-            t0 = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - t0)
-        ratios.append(t_long[-1] / t_short[-1])
+    from timing import in_turn_times
+
+    times = in_turn_times({"short": short, "long": long}, rounds)
+    t_short, t_long = times["short"], times["long"]
+    ratios = [b / a for a, b in zip(t_short, t_long)]
     return {"median_of_pair_ratios": statistics.median(ratios), "rounds": rounds,
             "short_ms_median": statistics.median(t_short) * 1e3, "long_ms_median": statistics.median(t_long) * 1e3}
 

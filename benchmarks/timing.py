@@ -27,10 +27,10 @@ def timed(name, fn, inputs, repeats):
     return row, compiled
 
 
-def in_turn(calls, rounds):
-    """The median time of each of `calls` ({name: f()}, each ended by
-    `jax.block_until_ready`), called in turn `rounds` times (one warm-up round first): the
-    load of a shared machine falls on every call alike. Returns {name: median_s}."""
+def in_turn_times(calls, rounds):
+    """Each of `calls` ({name: f()}, each ended by `jax.block_until_ready`) called in turn
+    `rounds` times, after one warm-up round: the load of a shared machine falls on every
+    call alike. Returns {name: [seconds of each round]}."""
     for f in calls.values():
         f()
     times = {name: [] for name in calls}
@@ -39,4 +39,9 @@ def in_turn(calls, rounds):
             t0 = time.perf_counter()
             f()
             times[name].append(time.perf_counter() - t0)
-    return {name: statistics.median(ts) for name, ts in times.items()}
+    return times
+
+
+def in_turn(calls, rounds):
+    """{name: median seconds} of `in_turn_times`."""
+    return {name: statistics.median(ts) for name, ts in in_turn_times(calls, rounds).items()}

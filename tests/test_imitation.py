@@ -92,3 +92,28 @@ def test_kicked_starts_need_a_walker(swimmer):
     state = outer.init_state(setup, jax.random.PRNGKey(1))
     with pytest.raises(ConfigError, match="imitation.kicked: kicked starts need a walker with a free root"):
         imitation.Segments(setup, state, execute.ExecConfig(), imitation.ImitationConfig(epochs=1, kicked=1))
+
+
+def test_the_rollouts_in_task_chunks_equal_one_vmap(hopper, monkeypatch):
+    """The phase's re-planning rollouts run in the solver's task chunks (one segment at a
+    time here): the same labels and costs as one vmap over the segments, to rounding
+    amplified through the LM iterations and the closed loop (measured: 6e-10 absolute on
+    the biped's labels, 5e-9 relative here; 1e-7 is 20x that), for re-planning acting and
+    for the kicked starts (their draws flattened into the task batch and back)."""
+    monkeypatch.setenv("CIO_JAX_TASK_CHUNK", "1")  # 5 segments > MIN_CHUNKS: a loop over chunks
+    n, horizon = 5, 6
+    cfg = outer.OuterConfig(horizon=horizon, n_memory=1, policy=policy.PolicyConfig(hidden=8, layers=1))
+    setup = outer.make_setup(hopper, cfg, segments.make_segments(hopper, jax.random.PRNGKey(0), n, 0, horizon, 0.3))
+    state = outer.init_state(setup, jax.random.PRNGKey(1))
+    segs = imitation.Segments(setup, state, execute.ExecConfig(),
+                              imitation.ImitationConfig(epochs=1, iterations=2, kicked=1, kick=0.05))
+    one_vmap = jax.jit(jax.vmap(lambda xi, p, kick: segs._one(xi, imitation.kicked_start(hopper, p, kick), None, None),
+                                in_axes=(0, outer.PARAM_AXES, 0)))
+    key = jax.random.PRNGKey(3)
+    kicks = imitation.random_kicks(key, 0.05, 1, n, np.float64)
+    for chunked, kick in ((segs.mpc_rollouts(), jnp.zeros((n, 2))), (segs.kicked_rollouts(key), kicks[0])):
+        ref = one_vmap(segs.x, segs.params, kick)
+        labels = np.asarray(chunked.labels).reshape(ref.labels.shape)
+        np.testing.assert_allclose(labels, np.asarray(ref.labels), rtol=1e-7, atol=1e-9)
+        if hasattr(chunked, "cost"):
+            np.testing.assert_allclose(np.asarray(chunked.cost), np.asarray(ref.cost), rtol=1e-7)

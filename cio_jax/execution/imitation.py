@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cio_jax import solver
+from cio_jax import devices, solver
 from cio_jax.checks import ConfigError, at_least, non_negative, positive
 from cio_jax.execution import execute, mpc
 from cio_jax.joint import coupling, outer, regression, replanning
@@ -95,13 +95,18 @@ class Segments:
         self.own_cost = np.asarray(jax.jit(jax.vmap(
             lambda xi, p: solver.cost(self.pinned, xi, replanning.pin_params(p, xi, 0)),
             in_axes=(0, outer.PARAM_AXES)))(self.x, self.params))
-        self._expert = jax.jit(jax.vmap(self._one, in_axes=(0, outer.PARAM_AXES, None, None)),
-                               static_argnums=(2,))
+        # the re-plans in the solver's task chunks: one segment at a time for the biped,
+        # 1.39x faster than one vmap over its 16 (experiments §43)
+        working_set = solver.task_working_set(self.pinned)
+        self._experts = {}  # one compiled rollout per acting policy's config (None: re-planning acts)
+        self._expert_for = lambda pconfig: devices.on_mesh(jax.jit(devices.over_tasks(
+            lambda xi, p, pol: self._one(xi, p, pconfig, pol), in_axes=(0, outer.PARAM_AXES, None),
+            working_set=working_set)))
         self._alone = jax.jit(jax.vmap(self._alone_one, in_axes=(0, outer.PARAM_AXES, None, None)),
                               static_argnums=(2,))
-        self._kicked = jax.jit(jax.vmap(jax.vmap(
+        self._kicked = devices.on_mesh(jax.jit(devices.over_tasks(
             lambda xi, p, kick: self._one(xi, kicked_start(ch, p, kick), None, None),
-            in_axes=(0, outer.PARAM_AXES, 0)), in_axes=(None, None, 0)))
+            in_axes=(0, outer.PARAM_AXES, 0), working_set=working_set)))
 
     def _one(self, xi, p, pconfig, pol):
         policy = None if pconfig is None else (pconfig, pol)
@@ -117,14 +122,22 @@ class Segments:
     def mpc_rollouts(self, pconfig: policy_lib.PolicyConfig | None = None,
                      pol: policy_lib.Policy | None = None) -> mpc.MPCRollout:
         """`rollouts`' executions with every re-plan's own cost [N, T], nothing dropped yet."""
-        return self._expert(self.x, self.params, pconfig, pol)
+        if pconfig not in self._experts:
+            self._experts[pconfig] = self._expert_for(pconfig)
+        return self._experts[pconfig](self.x, self.params, pol)
 
     def kicked_rollouts(self, key) -> Rollouts:
         """Re-planning acting from `config.kicked` starts per segment, each start's root
         horizontal velocity changed by `config.kick` m/s in a random direction (`key`):
         Rollouts with a leading draws axis [K, N, …]."""
-        kicks = random_kicks(key, self.config.kick, self.config.kicked, self.x.q.shape[0], self.x.q.dtype)
-        return self.labelled(self._kicked(self.x, self.params, kicks))
+        k, n = self.config.kicked, self.x.q.shape[0]
+        kicks = random_kicks(key, self.config.kick, k, n, self.x.q.dtype)
+        # the K × N kicked executions as one batch of tasks (draw-major), then [K, N, …]
+        tiled = lambda a: jnp.tile(a, (k,) + (1,) * (a.ndim - 1))  # noqa: E731
+        params = jax.tree.map(lambda ax, sub: sub if ax is None else jax.tree.map(tiled, sub),
+                              outer.PARAM_AXES, self.params, is_leaf=lambda v: v is None)
+        roll = self._kicked(jax.tree.map(tiled, self.x), params, kicks.reshape(k * n, -1))
+        return self.labelled(jax.tree.map(lambda a: a.reshape(k, n, *a.shape[1:]), roll))
 
     def labelled(self, roll: mpc.MPCRollout) -> Rollouts:
         """The rollouts ([N, …], or [K, N, …]) with the labels that are data marked `kept`:

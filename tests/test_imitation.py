@@ -99,7 +99,8 @@ def test_the_rollouts_in_task_chunks_equal_one_vmap(hopper, monkeypatch):
     time here): the same labels and costs as one vmap over the segments, to rounding
     amplified through the LM iterations and the closed loop (measured: 6e-10 absolute on
     the biped's labels, 5e-9 relative here; 1e-7 is 20x that), for re-planning acting and
-    for the kicked starts (their draws flattened into the task batch and back)."""
+    for the kicked starts (their draws flattened into the task batch and back), and for
+    the policy acting with coupled re-plans labelling (a DAgger round)."""
     monkeypatch.setenv("CIO_JAX_TASK_CHUNK", "1")  # 5 segments > MIN_CHUNKS: a loop over chunks
     n, horizon = 5, 6
     cfg = outer.OuterConfig(horizon=horizon, n_memory=1, policy=policy.PolicyConfig(hidden=8, layers=1))
@@ -109,11 +110,18 @@ def test_the_rollouts_in_task_chunks_equal_one_vmap(hopper, monkeypatch):
                               imitation.ImitationConfig(epochs=1, iterations=2, kicked=1, kick=0.05))
     one_vmap = jax.jit(jax.vmap(lambda xi, p, kick: segs._one(xi, imitation.kicked_start(hopper, p, kick), None, None),
                                 in_axes=(0, outer.PARAM_AXES, 0)))
+    pconfig = setup.config.policy
+    coupled_vmap = jax.jit(jax.vmap(lambda xi, p, pol: segs._one(xi, p, pconfig, pol), in_axes=(0, outer.PARAM_AXES, None)))
     key = jax.random.PRNGKey(3)
     kicks = imitation.random_kicks(key, 0.05, 1, n, np.float64)
-    for chunked, kick in ((segs.mpc_rollouts(), jnp.zeros((n, 2))), (segs.kicked_rollouts(key), kicks[0])):
-        ref = one_vmap(segs.x, segs.params, kick)
+    # (rollouts, the reference, absolute label tolerance): the coupling evaluates the float32
+    # network, whose rounding depends on the batch (measured 3.4e-8 on labels of order 0.1-1)
+    cases = ((segs.mpc_rollouts(), lambda: one_vmap(segs.x, segs.params, jnp.zeros((n, 2))), 1e-9),
+             (segs.kicked_rollouts(key), lambda: one_vmap(segs.x, segs.params, kicks[0]), 1e-9),
+             (segs.mpc_rollouts(pconfig, state.policy), lambda: coupled_vmap(segs.x, segs.params, state.policy), 1e-6))
+    for chunked, reference, atol in cases:
+        ref = reference()
         labels = np.asarray(chunked.labels).reshape(ref.labels.shape)
-        np.testing.assert_allclose(labels, np.asarray(ref.labels), rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(labels, np.asarray(ref.labels), rtol=1e-7, atol=atol)
         if hasattr(chunked, "cost"):
-            np.testing.assert_allclose(np.asarray(chunked.cost), np.asarray(ref.cost), rtol=1e-7)
+            np.testing.assert_allclose(np.asarray(chunked.cost), np.asarray(ref.cost), rtol=1e-7 if atol < 1e-6 else 1e-5)

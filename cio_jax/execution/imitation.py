@@ -95,8 +95,8 @@ class Segments:
         self.own_cost = np.asarray(jax.jit(jax.vmap(
             lambda xi, p: solver.cost(self.pinned, xi, replanning.pin_params(p, xi, 0)),
             in_axes=(0, outer.PARAM_AXES)))(self.x, self.params))
-        # the re-plans in the solver's task chunks: one segment at a time for the biped,
-        # 1.39x faster than one vmap over its 16 (experiments §43)
+        # the re-plans in the solver's task chunks (one biped segment at a time, four of the
+        # swimmer's) and split over the devices: 1.2-1.65x faster than one vmap (experiments §43)
         working_set = solver.task_working_set(self.pinned)
         self._experts = {}  # one compiled rollout per acting policy's config (None: re-planning acts)
         self._expert_for = lambda pconfig: devices.on_mesh(jax.jit(devices.over_tasks(

@@ -1,8 +1,8 @@
 # @package _global_
 # Sized for the 30-minute budget on 2 CPU cores: N = 16 segments, 250 outer steps of
 # 2 LM iterations (125 of plain CIO = 250 LM iterations, as cio-optimize, then 125 joint).
-# Measured alone (experiments §41): 250 steps 183 s, the imitation phase 1047 s; the
-# compile from an empty cache 61 s (§39): about 22 min in all.
+# Measured alone (experiments §43): 250 steps 177 s, the imitation phase 856 s; the
+# compile from an empty cache 61 s (§39): about 19 min in all.
 n_trials: 4
 n_branches: 3
 outer_iterations: 250

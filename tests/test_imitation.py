@@ -94,34 +94,52 @@ def test_kicked_starts_need_a_walker(swimmer):
         imitation.Segments(setup, state, execute.ExecConfig(), imitation.ImitationConfig(epochs=1, kicked=1))
 
 
-def test_the_rollouts_in_task_chunks_equal_one_vmap(hopper, monkeypatch):
-    """The phase's re-planning rollouts run in the solver's task chunks (one segment at a
-    time here): the same labels and costs as one vmap over the segments, to rounding
-    amplified through the LM iterations and the closed loop (measured: 6e-10 absolute on
-    the biped's labels, 5e-9 relative here; 1e-7 is 20x that), for re-planning acting and
-    for the kicked starts (their draws flattened into the task batch and back), and for
-    the policy acting with coupled re-plans labelling (a DAgger round)."""
-    monkeypatch.setenv("CIO_JAX_TASK_CHUNK", "1")  # 5 segments > MIN_CHUNKS: a loop over chunks
+@pytest.fixture(scope="module")
+def chunked_segments(hopper):
+    """The hopper's phase on 5 segments in chunks of one (5 > MIN_CHUNKS: a loop over chunks)."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("CIO_JAX_TASK_CHUNK", "1")  # read when Segments builds its programs
     n, horizon = 5, 6
     cfg = outer.OuterConfig(horizon=horizon, n_memory=1, policy=policy.PolicyConfig(hidden=8, layers=1))
     setup = outer.make_setup(hopper, cfg, segments.make_segments(hopper, jax.random.PRNGKey(0), n, 0, horizon, 0.3))
     state = outer.init_state(setup, jax.random.PRNGKey(1))
     segs = imitation.Segments(setup, state, execute.ExecConfig(),
                               imitation.ImitationConfig(epochs=1, iterations=2, kicked=1, kick=0.05))
+    mp.undo()
     one_vmap = jax.jit(jax.vmap(lambda xi, p, kick: segs._one(xi, imitation.kicked_start(hopper, p, kick), None, None),
                                 in_axes=(0, outer.PARAM_AXES, 0)))
-    pconfig = setup.config.policy
-    coupled_vmap = jax.jit(jax.vmap(lambda xi, p, pol: segs._one(xi, p, pconfig, pol), in_axes=(0, outer.PARAM_AXES, None)))
+    return segs, state, one_vmap
+
+
+# The phase's re-planning rollouts run in the solver's task chunks: the same labels and
+# costs as one vmap over the segments, to rounding amplified through the LM iterations and
+# the closed loop (measured: 6e-10 absolute on the biped's labels, 5e-9 relative here;
+# 1e-7 is 20x that). The coupling of a DAgger round evaluates the float32 network, whose
+# rounding depends on the batch (measured 3.4e-8 on labels of order 0.1-1: 1e-6).
+
+
+def _assert_equal_rollouts(chunked, ref, atol):
+    labels = np.asarray(chunked.labels).reshape(ref.labels.shape)
+    np.testing.assert_allclose(labels, np.asarray(ref.labels), rtol=1e-7, atol=atol)
+    if hasattr(chunked, "cost"):
+        np.testing.assert_allclose(np.asarray(chunked.cost), np.asarray(ref.cost), rtol=1e-7 if atol < 1e-6 else 1e-5)
+
+
+def test_the_kicked_rollouts_in_task_chunks_equal_one_vmap(chunked_segments):
+    """The kicked starts: their draws flattened into the task batch, chunked, and back."""
+    segs, _, one_vmap = chunked_segments
     key = jax.random.PRNGKey(3)
-    kicks = imitation.random_kicks(key, 0.05, 1, n, np.float64)
-    # (rollouts, the reference, absolute label tolerance): the coupling evaluates the float32
-    # network, whose rounding depends on the batch (measured 3.4e-8 on labels of order 0.1-1)
-    cases = ((segs.mpc_rollouts(), lambda: one_vmap(segs.x, segs.params, jnp.zeros((n, 2))), 1e-9),
-             (segs.kicked_rollouts(key), lambda: one_vmap(segs.x, segs.params, kicks[0]), 1e-9),
-             (segs.mpc_rollouts(pconfig, state.policy), lambda: coupled_vmap(segs.x, segs.params, state.policy), 1e-6))
-    for chunked, reference, atol in cases:
-        ref = reference()
-        labels = np.asarray(chunked.labels).reshape(ref.labels.shape)
-        np.testing.assert_allclose(labels, np.asarray(ref.labels), rtol=1e-7, atol=atol)
-        if hasattr(chunked, "cost"):
-            np.testing.assert_allclose(np.asarray(chunked.cost), np.asarray(ref.cost), rtol=1e-7 if atol < 1e-6 else 1e-5)
+    kicks = imitation.random_kicks(key, 0.05, 1, segs.x.q.shape[0], np.float64)
+    _assert_equal_rollouts(segs.kicked_rollouts(key), one_vmap(segs.x, segs.params, kicks[0]), 1e-9)
+
+
+@pytest.mark.slow  # 2 more rollout programs to compile: ~2 min cold on 2 cores
+def test_replanning_and_dagger_rollouts_in_task_chunks_equal_one_vmap(chunked_segments):
+    """Re-planning acting, and the policy acting with coupled re-plans labelling."""
+    segs, state, one_vmap = chunked_segments
+    n = segs.x.q.shape[0]
+    pconfig = segs.setup.config.policy
+    coupled_vmap = jax.jit(jax.vmap(lambda xi, p, pol: segs._one(xi, p, pconfig, pol), in_axes=(0, outer.PARAM_AXES, None)))
+    _assert_equal_rollouts(segs.mpc_rollouts(), one_vmap(segs.x, segs.params, jnp.zeros((n, 2))), 1e-9)
+    _assert_equal_rollouts(segs.mpc_rollouts(pconfig, state.policy),
+                           coupled_vmap(segs.x, segs.params, state.policy), 1e-6)

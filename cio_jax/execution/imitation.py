@@ -96,7 +96,8 @@ class Segments:
             lambda xi, p: solver.cost(self.pinned, xi, replanning.pin_params(p, xi, 0)),
             in_axes=(0, outer.PARAM_AXES)))(self.x, self.params))
         # the re-plans in the solver's task chunks (one biped segment at a time, four of the
-        # swimmer's) and split over the devices: 1.2-1.65x faster than one vmap (experiments §43)
+        # swimmer's; split over the devices when there are several): 1.18-1.65x faster than
+        # one vmap over the segments (experiments §43)
         working_set = solver.task_working_set(self.pinned)
         self._experts = {}  # one compiled rollout per acting policy's config (None: re-planning acts)
         self._expert_for = lambda pconfig: devices.on_mesh(jax.jit(devices.over_tasks(

@@ -98,16 +98,21 @@ class Segments:
         # the re-plans in the solver's task chunks (one biped segment at a time, four of the
         # swimmer's; split over the devices when there are several): 1.18-1.65x faster than
         # one vmap over the segments (experiments §43)
-        working_set = solver.task_working_set(self.pinned)
+        self._working_set = solver.task_working_set(self.pinned)
         self._experts = {}  # one compiled rollout per acting policy's config (None: re-planning acts)
-        self._expert_for = lambda pconfig: devices.on_mesh(jax.jit(devices.over_tasks(
-            lambda xi, p, pol: self._one(xi, p, pconfig, pol), in_axes=(0, outer.PARAM_AXES, None),
-            working_set=working_set)))
         self._alone = jax.jit(jax.vmap(self._alone_one, in_axes=(0, outer.PARAM_AXES, None, None)),
                               static_argnums=(2,))
         self._kicked = devices.on_mesh(jax.jit(devices.over_tasks(
             lambda xi, p, kick: self._one(xi, kicked_start(ch, p, kick), None, None),
-            in_axes=(0, outer.PARAM_AXES, 0), working_set=working_set)))
+            in_axes=(0, outer.PARAM_AXES, 0), working_set=self._working_set)))
+
+    def _expert(self, pconfig: policy_lib.PolicyConfig | None):
+        """The compiled rollouts with `pconfig`'s policy acting (None: re-planning acts), once per config."""
+        if pconfig not in self._experts:
+            self._experts[pconfig] = devices.on_mesh(jax.jit(devices.over_tasks(
+                lambda xi, p, pol: self._one(xi, p, pconfig, pol), in_axes=(0, outer.PARAM_AXES, None),
+                working_set=self._working_set)))
+        return self._experts[pconfig]
 
     def _one(self, xi, p, pconfig, pol):
         policy = None if pconfig is None else (pconfig, pol)
@@ -123,9 +128,7 @@ class Segments:
     def mpc_rollouts(self, pconfig: policy_lib.PolicyConfig | None = None,
                      pol: policy_lib.Policy | None = None) -> mpc.MPCRollout:
         """`rollouts`' executions with every re-plan's own cost [N, T], nothing dropped yet."""
-        if pconfig not in self._experts:
-            self._experts[pconfig] = self._expert_for(pconfig)
-        return self._experts[pconfig](self.x, self.params, pol)
+        return self._expert(pconfig)(self.x, self.params, pol)
 
     def kicked_rollouts(self, key) -> Rollouts:
         """Re-planning acting from `config.kicked` starts per segment, each start's root

@@ -13,7 +13,9 @@ the same initial key, with fresh noise per minibatch:
 - `gains:k`: inputs s + ε, targets a* + a_s ε, a_s the closed-form re-planning gains
   (`replanning.replanning_gains`) about X̄ at the sample's segment and step: the paper's
   targets with re-planning's gains in place of the spring's;
-- `decay:w`: AdamW's decoupled weight decay w on the network's weights.
+- `decay:w`: AdamW's decoupled weight decay w on the network's weights;
+- `frozen:σ`: the phase's own noise (`imitation.fit`): ε ~ N(0, σ²) in raw units, drawn once
+  for the whole fit (`frozen:0.01` is the run's σ_ε).
 
 With `--holdout-draw d` the kicked draw d is left out of every fit and its labels' error
 reported beside the train error (the fit's generalisation across kick directions, in the
@@ -42,9 +44,9 @@ def parse_variant(spec: str) -> tuple[str, float]:
     kind, _, value = spec.partition(":")
     if kind == "plain" and not value:
         return kind, 0.0
-    if kind in ("noise", "gains", "decay") and value:
+    if kind in ("noise", "gains", "decay", "frozen") and value:
         return kind, float(value)
-    raise SystemExit(f"--variants: plain, noise:k, gains:k or decay:w, got {spec!r}")
+    raise SystemExit(f"--variants: plain, noise:k, gains:k, decay:w or frozen:σ, got {spec!r}")
 
 
 def main():
@@ -57,6 +59,7 @@ def main():
                     help="more kicked draws of re-planning acting (.npz of imitation.Rollouts [K, N, ...])")
     ap.add_argument("--fit-draws", type=int, default=None,
                     help="fit only the first this many kicked draws (the held-out one skipped)")
+    ap.add_argument("--skip-draws", type=int, nargs="*", default=[], help="kicked draws left out of the fits")
     ap.add_argument("--seed", type=int, default=0, help="the run's seed (the phase's kick directions)")
     run_analysis.add_size_argument(ap)
     args = ap.parse_args()
@@ -121,6 +124,7 @@ def main():
     if args.fit_draws is not None:
         others = [d for d in range(fitted.shape[0]) if d != args.holdout_draw]
         fitted[others[args.fit_draws:]] = False
+    fitted[list(args.skip_draws)] = False
     held = np.zeros_like(fitted)
     if args.holdout_draw is not None:
         held[args.holdout_draw] = kicked.kept[args.holdout_draw]
@@ -167,6 +171,8 @@ def main():
         k_noise = value if kind in ("noise", "gains") else 0.0
         s_std = pol.norm.s_std.astype(inputs.dtype)
         idx_all = jnp.asarray(index)
+        frozen = (value * jax.random.normal(jax.random.fold_in(key, 2), data.inputs.shape, data.inputs.dtype)
+                  if kind == "frozen" else jnp.zeros_like(data.inputs))
 
         def loss(net, s, a, gamma):
             pred = jax.vmap(lambda si, g: policy_lib.apply(pconfig, policy_lib.Policy(net, pol.norm), si, g))(s, gamma)
@@ -182,7 +188,7 @@ def main():
                 net, st = carry
                 idx, k = inp
                 k_eps, k_gamma = jax.random.split(k)
-                s, a = data.inputs[idx], data.targets[idx]
+                s, a = data.inputs[idx] + frozen[idx], data.targets[idx]
                 eps = k_noise * s_std * jax.random.normal(k_eps, s.shape, s.dtype)
                 if kind == "gains":
                     a = a + jnp.einsum("bij,bj->bi", flat_gains[idx_all[idx]], eps)

@@ -78,6 +78,8 @@ def test_the_imitation_phase_per_character():
                               ("imitation.max_cost_ratio=0", "imitation.max_cost_ratio"),
                               ("imitation.kicked=-1", "imitation.kicked: must be an integer >= 0"),
                               ("imitation.kick=0", "imitation.kick: must be a finite number > 0"),
+                              ("imitation.kick_sizes=0", "imitation.kick_sizes: must be an integer >= 1"),
+                              ("imitation.sensor_noise=-0.01", "imitation.sensor_noise: must be a finite number >= 0"),
                               ("imitation.final_learning_rate=0", "imitation.final_learning_rate: must be")):
         with pytest.raises(ConfigError, match=message):
             imitation_config(_cfg("experiment=swimmer", override))

@@ -86,6 +86,19 @@ def test_a_kick_changes_the_roots_horizontal_velocity_only(biped):
     np.testing.assert_allclose(out[horizontal] - v[horizontal], kicks[0, 0], rtol=0, atol=1e-15)
 
 
+def test_kick_sizes_cycle_over_the_draws():
+    """`kick_sizes` = J: draw d is kicked by kick · (d mod J + 1) / J; J = 1 is `kick` for all,
+    the same directions as a scalar σ (bit-equal: the same key, the same product)."""
+    config = imitation.ImitationConfig(kicked=5, kick=0.1, kick_sizes=2)
+    np.testing.assert_allclose(imitation.kick_sizes(config), [0.05, 0.1, 0.05, 0.1, 0.05], rtol=1e-15)
+    kicks = imitation.random_kicks(jax.random.PRNGKey(0), imitation.kick_sizes(config), 5, 3, np.float64)
+    np.testing.assert_allclose(np.linalg.norm(kicks, axis=-1), np.broadcast_to([[0.05], [0.1]] * 2 + [[0.05]], (5, 3)),
+                               rtol=1e-12)
+    one = imitation.ImitationConfig(kicked=3, kick=0.1)
+    np.testing.assert_array_equal(imitation.random_kicks(jax.random.PRNGKey(0), imitation.kick_sizes(one), 3, 4, np.float64),
+                                  imitation.random_kicks(jax.random.PRNGKey(0), 0.1, 3, 4, np.float64))
+
+
 def test_kicked_starts_need_a_walker(swimmer):
     cfg = outer.OuterConfig(horizon=T, n_memory=1, policy=policy.PolicyConfig(hidden=8, layers=1))
     setup = outer.make_setup(swimmer, cfg, segments.make_segments(swimmer, jax.random.PRNGKey(0), 2, 0, T, 0.3))

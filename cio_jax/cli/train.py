@@ -91,7 +91,8 @@ def _imitate(setup, ecfg, state, config, seed: int, out_dir: pathlib.Path) -> tu
     key = jax.random.fold_in(jax.random.PRNGKey(seed), 3)
     kicked = None if not config.kicked else _cached_rollouts(
         out_dir / "imitation_kicked.npz", "re-planning's kicked executions", lambda r: r.kept.shape[0] == config.kicked,
-        f"re-planning acts from {config.kicked} starts per segment kicked by {config.kick} m/s",
+        f"re-planning acts from {config.kicked} starts per segment kicked by "
+        f"{', '.join(f'{v:g}' for v in sorted(set(imitation.kick_sizes(config))))} m/s",
         lambda: segments.kicked_rollouts(imitation.kicks_key(key)))
     walker = ch.spec.goal_space == "horizontal"
     rows = []

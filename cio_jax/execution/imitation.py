@@ -11,12 +11,13 @@ not hold the T = 1 execution, while re-planning at every control step does
    executed states s^t and actions a*^t are the samples. A sample whose re-plan costs more
    than `max_cost_ratio` × X̄'s own cost (+1) is dropped (a re-plan that blew up). With
    `kicked` = K > 0 (walkers), re-planning also acts from K starts per segment whose root
-   horizontal velocity is changed by `kick` m/s in random directions: the tube of states
+   horizontal velocity is changed in random directions by `kick` m/s (with `kick_sizes`
+   = J > 1, the draws cycle over the sizes kick · j / J, j = 1 … J): the tube of states
    re-planning holds around each segment, and its corrections there;
 2. **the fit**: a new network of the run's size, its normaliser from these samples, fitted
    for `epochs` sweeps (Adam at `learning_rate`, decayed to `final_learning_rate` over the
-   fit when that is set; the run's batch size), the run's sensor noise σ_ε on the inputs
-   and σ_γ in the hidden layers;
+   fit when that is set; the run's batch size), the sensor noise `sensor_noise` (default the
+   run's σ_ε) on the inputs and σ_γ in the hidden layers;
 3. **coupled DAgger rounds** (`rounds`): the policy acts, every state it reaches is
    labelled by a re-plan carrying the coupling √α (a − π(s)) to the acting policy at every
    step (α = `coupling`: the label is the best correction near the policy's own action;
@@ -53,7 +54,9 @@ class ImitationConfig:
     learning_rate: float = 1e-3  # Adam's step of the fits (the run's 1e-4 is per outer step)
     final_learning_rate: float | None = None  # cosine decay to this over each fit; None: constant
     kicked: int = 0  # re-planning also acts from this many kicked starts per segment (walkers)
-    kick: float = 0.1  # m/s: the kicked starts' change of root horizontal velocity
+    kick: float = 0.1  # m/s: the kicked starts' change of root horizontal velocity (the largest)
+    sensor_noise: float | None = None  # σ_ε of the fits' inputs (drawn once); None: the run's (§44: 0 for the biped)
+    kick_sizes: int = 1  # the draws cycle over kick · j / kick_sizes, j = 1 … kick_sizes (§44)
 
     def validate(self) -> ImitationConfig:
         non_negative("imitation.epochs", self.epochs)
@@ -66,6 +69,9 @@ class ImitationConfig:
             positive("imitation.final_learning_rate", self.final_learning_rate)
         at_least("imitation.kicked", self.kicked, 0)
         positive("imitation.kick", self.kick)
+        at_least("imitation.kick_sizes", self.kick_sizes, 1)
+        if self.sensor_noise is not None:
+            non_negative("imitation.sensor_noise", self.sensor_noise)
         return self
 
 
@@ -132,10 +138,10 @@ class Segments:
 
     def kicked_rollouts(self, key) -> Rollouts:
         """Re-planning acting from `config.kicked` starts per segment, each start's root
-        horizontal velocity changed by `config.kick` m/s in a random direction (`key`):
+        horizontal velocity changed by `kick_sizes(config)` m/s in a random direction (`key`):
         Rollouts with a leading draws axis [K, N, …]."""
         k, n = self.config.kicked, self.x.q.shape[0]
-        kicks = random_kicks(key, self.config.kick, k, n, self.x.q.dtype)
+        kicks = random_kicks(key, kick_sizes(self.config), k, n, self.x.q.dtype)
         # the K × N kicked executions as one batch of tasks (draw-major), then [K, N, …]
         tiled = lambda a: jnp.tile(a, (k,) + (1,) * (a.ndim - 1))  # noqa: E731
         params = jax.tree.map(lambda ax, sub: sub if ax is None else jax.tree.map(tiled, sub),
@@ -169,10 +175,18 @@ def policy_alone(setup: outer.Setup, econfig: execute.ExecConfig, xi, p, pconfig
                            jnp.tile(task.goal, (T, 1)), jnp.full((T,), task.heading)).q
 
 
-def random_kicks(key, sigma: float, draws: int, n: int, dtype) -> jax.Array:
-    """[draws, N, 2]: σ m/s in uniformly random horizontal directions."""
+def kick_sizes(config: ImitationConfig) -> np.ndarray:
+    """[kicked]: each kicked draw's size in m/s, cycling over kick · j / kick_sizes."""
+    sizes = config.kick * np.arange(1, config.kick_sizes + 1) / config.kick_sizes
+    return np.resize(sizes, config.kicked)
+
+
+def random_kicks(key, sigma, draws: int, n: int, dtype) -> jax.Array:
+    """[draws, N, 2]: σ m/s (a number, or one per draw [draws]) in uniformly random
+    horizontal directions."""
     angle = jax.random.uniform(key, (draws, n), minval=0, maxval=2 * jnp.pi)
-    return sigma * jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1).astype(dtype)
+    sigma = jnp.reshape(jnp.asarray(sigma, dtype), (-1, 1, 1))
+    return (sigma * jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)).astype(dtype)
 
 
 def kicked_start(ch, p: coupling.CouplingParams, kick) -> coupling.CouplingParams:
@@ -201,12 +215,14 @@ _regression_pass = jax.jit(regression.regression_pass, static_argnums=(0, 1, 8))
 def fit(setup: outer.Setup, config: ImitationConfig, pol: policy_lib.Policy, data: regression.Samples,
         key, noise: float | None = None) -> tuple[policy_lib.Policy, float]:
     """`config.epochs` sweeps of Adam over `data` (its step decayed to
-    `config.final_learning_rate` over them when set), σ_ε (`noise`, default the run's) on the
+    `config.final_learning_rate` over them when set), σ_ε (`noise`, default
+    `config.sensor_noise`, else the run's) on the
     inputs (drawn once) and σ_γ in the hidden layers: (the policy, its noiseless mean
     squared error on `data`). The samples keep their own precision (float64 from the
     optimiser, as in the outer step's regression), whatever the network's."""
     cfg = setup.config
-    noise = cfg.sensor_noise if noise is None else noise
+    if noise is None:
+        noise = cfg.sensor_noise if config.sensor_noise is None else config.sensor_noise
     rconfig = dataclasses.replace(cfg.regression, epochs=config.epochs, learning_rate=config.learning_rate)
     inputs, targets = jnp.asarray(data.inputs), jnp.asarray(data.targets)
     k_noise, k_pass = jax.random.split(key)

@@ -1,7 +1,7 @@
 # @package _global_
 # Sized for the 30-minute budget on 2 CPU cores: N = 16 segments, 250 outer steps of
 # 2 LM iterations (125 of plain CIO = 250 LM iterations, as cio-optimize, then 125 joint).
-# Measured alone (experiments §43): 250 steps 177 s, the imitation phase 856 s; the
+# Measured alone (experiments §43-44): 250 steps 177 s, the imitation phase 811-856 s; the
 # compile from an empty cache 61 s (§39): about 19 min in all.
 n_trials: 4
 n_branches: 3
@@ -18,3 +18,4 @@ imitation:              # the last phase: the policy fitted to re-planning's exe
   rounds: 3             # (2, 4, 8, then 5 of 16 within 0.2 m of the goal; each round ~3 min)
   kicked: 4             # §38-39: re-planning's executions from 4 starts per segment kicked by 0.1 m/s
   final_learning_rate: 1.0e-5   # the fit's step decayed by a cosine (§38: halves the train error on kicked data)
+  sensor_noise: 0       # §44: no input noise in the fits: 13 / 16 own goals against 9, the rounds' falls 0, 0, 1 against 3, 3, 2

@@ -141,3 +141,31 @@ def test_old_pickles_convert_with_the_restricted_unpickler(tmp_path, monkeypatch
     old.write_bytes(pickle.dumps({"tree": tree, "meta": {"config": config, "iteration": 0}}))
     with pytest.raises(SystemExit, match="outer.mirror"):
         convert_checkpoint.convert(old)
+
+
+def test_the_phase_reuses_cached_rollouts_only_of_the_same_settings(tmp_path, capsys):
+    """cio-train's imitation caches (`imitation_expert.npz`, `imitation_kicked.npz`) are
+    read back on resume only when the settings saved beside them (LM iterations, the kicks)
+    equal the run's; otherwise the rollouts are recomputed and the file rewritten."""
+    from cio_jax.cli import train
+    from cio_jax.execution import imitation
+
+    calls = []
+
+    def compute(value):
+        def run():
+            calls.append(value)
+            z = np.full((2, 3), float(value))
+            return imitation.Rollouts(q=z, states=z, labels=z, kept=np.ones((2, 3), bool))
+        return run
+
+    path = tmp_path / "cache.npz"
+    kicks = np.arange(4.0).reshape(2, 2)
+    first = train._cached_rollouts(path, "cached", "computing", compute(1), {"kicks": kicks})
+    again = train._cached_rollouts(path, "cached", "computing", compute(2), {"kicks": kicks.copy()})
+    assert calls == [1] and np.array_equal(again.q, first.q)  # read back, not recomputed
+    other = train._cached_rollouts(path, "cached", "computing", compute(3), {"kicks": kicks + 1})
+    assert calls == [1, 3] and other.q[0, 0] == 3.0 and "written with other settings" in capsys.readouterr().out
+    np.savez(path, **first._asdict())  # a cache from before the settings were saved
+    train._cached_rollouts(path, "cached", "computing", compute(4), {"kicks": kicks})
+    assert calls == [1, 3, 4]

@@ -48,23 +48,25 @@ def _plot(rows, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
-def _cached_rollouts(path: pathlib.Path, what: str, valid, doing: str, compute):
-    """Rollouts read from `path` when it holds `valid` ones (a resumed run), else
-    `compute()`d (announced as `doing`) and written there."""
+def _cached_rollouts(path: pathlib.Path, what: str, doing: str, compute, settings: dict | None = None):
+    """Rollouts read from `path` when it holds ones of the same `settings` (arrays saved
+    beside them: a resumed run), else `compute()`d (announced as `doing`) and written there
+    with the settings."""
     import numpy as np
 
     from cio_jax.execution import imitation
 
+    settings = settings or {}
     if path.is_file():
-        cached = imitation.Rollouts(**dict(np.load(path)))
-        if valid(cached):
+        saved = dict(np.load(path))
+        if all(k in saved and np.array_equal(saved[k], v) for k, v in settings.items()):
             print(f"[cio-train] imitation: {what} from {path}", flush=True)
-            return cached
+            return imitation.Rollouts(**{k: saved[k] for k in imitation.Rollouts._fields})
         print(f"[cio-train] imitation: {path} was written with other settings: re-planning again", flush=True)
     t0 = time.perf_counter()
     print(f"[cio-train] imitation: {doing} (compiling)...", flush=True)
     rollouts = compute()
-    np.savez(path, **rollouts._asdict())
+    np.savez(path, **rollouts._asdict(), **settings)
     print(f"[cio-train] imitation: {int(rollouts.kept.sum())} of {rollouts.kept.size} labels kept, "
           f"{time.perf_counter() - t0:.0f} s", flush=True)
     return rollouts
@@ -85,15 +87,18 @@ def _imitate(setup, ecfg, state, config, seed: int, out_dir: pathlib.Path) -> tu
     segments = imitation.Segments(setup, state, ecfg, config)
     n = segments.own_cost.shape[0]
     expert = _cached_rollouts(
-        out_dir / "imitation_expert.npz", "re-planning's executions", lambda r: True,
+        out_dir / "imitation_expert.npz", "re-planning's executions",
         f"re-planning acts on the {n} training segments ({config.iterations} LM iterations a control step)",
-        segments.rollouts)
+        segments.rollouts, {"iterations": np.asarray(config.iterations)})
     key = jax.random.fold_in(jax.random.PRNGKey(seed), 3)
+    sizes = imitation.kick_sizes(config)
     kicked = None if not config.kicked else _cached_rollouts(
-        out_dir / "imitation_kicked.npz", "re-planning's kicked executions", lambda r: r.kept.shape[0] == config.kicked,
+        out_dir / "imitation_kicked.npz", "re-planning's kicked executions",
         f"re-planning acts from {config.kicked} starts per segment kicked by "
-        f"{', '.join(f'{v:g}' for v in sorted(set(imitation.kick_sizes(config))))} m/s",
-        lambda: segments.kicked_rollouts(imitation.kicks_key(key)))
+        f"{', '.join(f'{v:g}' for v in sorted(set(sizes)))} m/s",
+        lambda: segments.kicked_rollouts(imitation.kicks_key(key)),
+        {"iterations": np.asarray(config.iterations),
+         "kicks": np.asarray(imitation.random_kicks(imitation.kicks_key(key), sizes, config.kicked, n, segments.x.q.dtype))})
     walker = ch.spec.goal_space == "horizontal"
     rows = []
     log = (out_dir / "imitation.jsonl").open("w")

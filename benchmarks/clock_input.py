@@ -72,7 +72,7 @@ def main():
     from cio_jax.joint import outer, regression
 
     icfg = imitation_config(cfg)
-    roll = imitation.Rollouts(**dict(np.load(pathlib.Path(args.checkpoint).parent / args.expert)))
+    roll = imitation.load_rollouts(pathlib.Path(args.checkpoint).parent / args.expert)
     N, T = roll.kept.shape
     tau = np.broadcast_to((T - np.arange(T)) / T, (N, T))
     plain = imitation.samples(roll)

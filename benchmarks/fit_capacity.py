@@ -42,7 +42,7 @@ from cio_jax.execution import imitation  # noqa: E402
 from cio_jax.joint import checkpoint, regression  # noqa: E402
 
 ch, T = setup.ch, setup.config.horizon
-expert = imitation.Rollouts(**dict(np.load(args.expert or pathlib.Path(args.checkpoint).parent / "imitation_expert.npz")))
+expert = imitation.load_rollouts(args.expert or pathlib.Path(args.checkpoint).parent / "imitation_expert.npz")
 config = dataclasses.replace(imitation_config(cfg), epochs=args.epochs)
 segments = imitation.Segments(setup, state, ecfg, config)
 dtype = state.policy.norm.a_mean.dtype

@@ -34,6 +34,7 @@ policy then acts alone (T = 1) from the exact starts, from the phase's own kicke
 
 from __future__ import annotations
 
+import dataclasses
 import pathlib
 import time
 
@@ -83,9 +84,9 @@ def main():
     epochs = icfg.epochs if args.epochs is None else args.epochs
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), setup.config.alpha)
     folder = pathlib.Path(args.checkpoint).parent
-    expert = imitation.Rollouts(**dict(np.load(folder / "imitation_expert.npz")))
-    files = [np.load(folder / "imitation_kicked.npz")] + [np.load(f) for f in args.more_kicked]
-    kicked = imitation.Rollouts(*(np.concatenate([f[k] for f in files]) for k in imitation.Rollouts._fields))
+    expert = imitation.load_rollouts(folder / "imitation_expert.npz")
+    files = [imitation.load_rollouts(folder / "imitation_kicked.npz")] + [imitation.load_rollouts(f) for f in args.more_kicked]
+    kicked = imitation.Rollouts(*(np.concatenate(arrays) for arrays in zip(*files)))
     n, T = x.q.shape[0], setup.config.horizon
 
     flat_gains = None
@@ -139,8 +140,10 @@ def main():
 
     dtype = state.policy.norm.a_mean.dtype
     goals = np.asarray(params.cost.task.goal)
+    phase_draws = files[0].kept.shape[0]
     own = imitation.random_kicks(imitation.kicks_key(jax.random.fold_in(jax.random.PRNGKey(args.seed), 3)),
-                                 icfg.kick, files[0]["kept"].shape[0], n, x.q.dtype)  # the phase's draws
+                                 imitation.kick_sizes(dataclasses.replace(icfg, kicked=phase_draws)), phase_draws, n,
+                                 x.q.dtype)  # the phase's draws
     cases = {"exact starts": jnp.zeros((1, n, 2), x.q.dtype), f"own kicks {icfg.kick:g}": own}
     for i, sigma in enumerate((0.05, 0.1)):
         cases[f"new kicks {sigma:g}"] = imitation.random_kicks(jax.random.fold_in(jax.random.PRNGKey(7), i), sigma,

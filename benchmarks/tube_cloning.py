@@ -94,7 +94,7 @@ def main():
     seg = imitation.Segments(setup, state, ecfg, dataclasses.replace(icfg, kicked=args.draws, kick=args.sigma))
     cache = pathlib.Path(args.checkpoint).parent / f"imitation_expert{tag}.npz"
     if cache.exists():
-        expert = imitation.Rollouts(**dict(np.load(cache)))
+        expert = imitation.load_rollouts(cache)
     else:
         t0 = time.perf_counter()
         expert = seg.rollouts()

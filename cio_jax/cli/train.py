@@ -61,7 +61,7 @@ def _cached_rollouts(path: pathlib.Path, what: str, doing: str, compute, setting
         saved = dict(np.load(path))
         if all(k in saved and np.array_equal(saved[k], v) for k, v in settings.items()):
             print(f"[cio-train] imitation: {what} from {path}", flush=True)
-            return imitation.Rollouts(**{k: saved[k] for k in imitation.Rollouts._fields})
+            return imitation.load_rollouts(path)
         print(f"[cio-train] imitation: {path} was written with other settings: re-planning again", flush=True)
     t0 = time.perf_counter()
     print(f"[cio-train] imitation: {doing} (compiling)...", flush=True)

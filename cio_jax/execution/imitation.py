@@ -196,6 +196,13 @@ def kicked_start(ch, p: coupling.CouplingParams, kick) -> coupling.CouplingParam
     return p._replace(ptask=p.ptask._replace(v_prev=p.ptask.v_prev.at[horizontal].add(kick)))
 
 
+def load_rollouts(path) -> Rollouts:
+    """Rollouts from an .npz written by cio-train's phase or the benchmarks (any other
+    arrays in it, such as the settings cio-train saves beside them, left out)."""
+    with np.load(path) as saved:
+        return Rollouts(**{k: saved[k] for k in Rollouts._fields})
+
+
 def samples(roll: Rollouts) -> regression.Samples:
     """The kept (s, a*) of some rollouts, flat [M, ds / da]."""
     return regression.Samples(roll.states[roll.kept], roll.labels[roll.kept])

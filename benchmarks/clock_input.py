@@ -31,12 +31,12 @@ def clocked_alone(setup, ecfg, xi, p, pconfig, pol):
     import jax
     import jax.numpy as jnp
 
-    from cio_jax.execution import execute
+    from cio_jax.execution import execute, mpc
     from cio_jax.joint import observation
     from cio_jax.joint import policy as policy_lib
 
     ch, T, task = setup.ch, xi.q.shape[0] - 1, p.cost.task
-    start = execute.ExecState(q=xi.q[0], v_prev=p.ptask.v_prev, f_prev=p.ptask.f_prev, r=xi.r[0])
+    start = mpc.segment_start(p)
 
     def body(state, t):
         s = observation.observe(ch, state.q, state.r, state.v_prev, state.f_prev, task.goal, task.heading)

@@ -1,7 +1,7 @@
 """How far from its training goals does a trained policy still reach its goal?
 
 From the reference pose at rest (like a trial; optionally with cio-eval's joint noise),
-the policy alone drives the character for one horizon T toward goals at an angle
+the policy alone drives the character for one horizon T (or `--steps`) toward goals at an angle
 `--offsets` (degrees) from its own trials' goal directions (each trial goal, as of the
 checkpoint's last step if `outer.goal_sweep` turned it, rotated about a random axis
 perpendicular to it, same distance), and toward uniformly random goals.
@@ -10,7 +10,9 @@ Reported per offset: the median final distance to the goal and the fraction with
 of the median), and that fraction around the trials whose own goal the policy reaches (the
 width of its basin where it has one). Offset 0 is the trials' own goals; a policy that generalises degrades
 slowly with the offset, one that memorised its trials falls to the random-goal level
-within a few degrees. Prints one line per row and writes JSON.
+within a few degrees. For walkers a turned goal keeps its trial's heading offset (goal
+heading − travel direction), and the falls are counted as cio-eval counts them. Prints one
+line per row and writes JSON.
 
     python benchmarks/goal_generalisation.py runs/train_swimmer_w500/checkpoint.msgpack
 """
@@ -46,6 +48,8 @@ def main():
     ap.add_argument("--joint-noise", type=float, nargs="+", default=[0.0, 0.02])
     ap.add_argument("--radius", type=float, default=0.2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--steps", type=int, default=None,
+                    help="control steps per rollout (default: the horizon T); more: does it stay at the goal?")
     args = ap.parse_args()
 
     cfg, setup, ecfg, state, _ = run_analysis.load(args)  # JAX configured before it is imported
@@ -58,44 +62,55 @@ def main():
     ch, ocfg = setup.ch, setup.config
     horizontal = ch.spec.goal_space == "horizontal"
     T = ocfg.horizon
+    steps = args.steps or T
     q0 = np.asarray(ch.reference_qpos)
     start = evaluate.root_positions(ch, q0[None, None])[0, 0]
     # the trials: the root segments (they start from the reference pose); goal = start + offset,
     trial = segments.root_trials(setup.segments)
     trial_dirs = np.asarray(setup.segments.offset)[trial]
+    trial_heading_offsets = np.asarray(setup.segments.heading_offset)[trial]  # walkers: heading − travel direction
     rng = np.random.default_rng(args.seed)
     rollout = evaluate.rollout_function(ch, ocfg.policy, ecfg, ocfg.n_memory)
     free = int(ch.mj_model.jnt_qposadr[ch.mj_model.dof_jntid[ch.root_dofs[0]]])
     joints = np.setdiff1d(np.arange(ch.nq), np.arange(free, free + 7))
     axes = 2 if horizontal else 3
 
-    def final_distance(offsets, noise):
+    def final_distance(offsets, noise, heading_offsets=None):
         n = len(offsets)
         q = np.tile(q0, (n, 1))
         q[:, joints] += noise * rng.standard_normal((n, joints.size))
         goal = start + offsets
         heading = np.arctan2(offsets[:, 1], offsets[:, 0]) if horizontal else np.zeros(n)
-        ro = rollout(state.policy, setup.weights, jnp.asarray(q), jnp.asarray(np.repeat(goal[:, None], T, 1)),
-                     jnp.asarray(np.repeat(heading[:, None], T, 1)))
-        root = evaluate.root_positions(ch, np.asarray(ro.q))[:, -1]
-        return np.linalg.norm(root[:, :axes] - goal[:, :axes], axis=1)
+        if horizontal and heading_offsets is not None:  # a turned trial goal keeps its heading offset
+            heading = heading + heading_offsets
+        ro = rollout(state.policy, setup.weights, jnp.asarray(q), jnp.asarray(np.repeat(goal[:, None], steps, 1)),
+                     jnp.asarray(np.repeat(heading[:, None], steps, 1)))
+        roots = evaluate.root_positions(ch, np.asarray(ro.q))
+        if horizontal:  # walkers: the falls, as cio-eval counts them
+            falls.append(roots[..., 2].min(axis=1) / ch.standing_height < 0.7)
+        return np.linalg.norm(roots[:, -1, :axes] - goal[:, :axes], axis=1)
+
+    falls = []  # the last call's falls are falls[-1]
 
     def summary(d):
         return {"n": int(d.size), "diverged": int((~np.isfinite(d)).sum()),
-                "final_distance_median": evaluate.finite_median(d), "success_rate": float(np.mean(d <= args.radius))}
+                "final_distance_median": evaluate.finite_median(d), "success_rate": float(np.mean(d <= args.radius)),
+                "fall_rate": float(np.mean(falls[-1])) if horizontal else None}
 
-    own = final_distance(trial_dirs, 0.0) <= args.radius  # [trials]: the policy reaches the trial's own goal
+    own = final_distance(trial_dirs, 0.0, trial_heading_offsets) <= args.radius  # [trials]: its own goal reached
     rows = []
     for noise in args.joint_noise:
         for deg in args.offsets:
-            d = final_distance(rotated(np.tile(trial_dirs, (args.repeats, 1)), np.deg2rad(deg), rng), noise)
+            d = final_distance(rotated(np.tile(trial_dirs, (args.repeats, 1)), np.deg2rad(deg), rng), noise,
+                               np.tile(trial_heading_offsets, args.repeats))
             around = (d.reshape(args.repeats, -1) <= args.radius)[:, own]
             rows.append({"joint_noise": noise, "offset_deg": deg, **summary(d),
                          "success_rate_around_reached": float(around.mean()) if own.any() else None})
             print(f"joint noise {noise:.2f} rad, {deg:5.1f}° from a trial goal: final distance median "
                   f"{rows[-1]['final_distance_median']:.3f} m, within {args.radius} m {rows[-1]['success_rate']:.2f}"
                   f" (around the {int(own.sum())} trials whose own goal is reached: "
-                  f"{rows[-1]['success_rate_around_reached']})", flush=True)
+                  f"{rows[-1]['success_rate_around_reached']})"
+                  + (f", falls {rows[-1]['fall_rate']:.2f}" if horizontal else ""), flush=True)
     v = rng.standard_normal((args.random_goals, 3))
     if horizontal:
         v[:, 2] = 0.0
@@ -103,9 +118,10 @@ def main():
     d = final_distance(v, 0.0)
     random_row = summary(d)
     print(f"random goals: final distance median {random_row['final_distance_median']:.3f} m, within "
-          f"{args.radius} m {random_row['success_rate']:.2f}", flush=True)
+          f"{args.radius} m {random_row['success_rate']:.2f}"
+          + (f", falls {random_row['fall_rate']:.2f}" if horizontal else ""), flush=True)
     result = {"checkpoint": args.checkpoint, "n_trials": int(len(trial)), "own_goals_reached": int(own.sum()),
-              "horizon": T, "radius": args.radius,
+              "horizon": T, "steps": steps, "radius": args.radius,
               "offsets": rows, "random_goals": random_row}
     run_analysis.write(args, "goal_generalisation.json", result)
 

@@ -145,8 +145,9 @@ def test_old_pickles_convert_with_the_restricted_unpickler(tmp_path, monkeypatch
 
 def test_the_phase_reuses_cached_rollouts_only_of_the_same_settings(tmp_path, capsys):
     """cio-train's imitation caches (`imitation_expert.npz`, `imitation_kicked.npz`) are
-    read back on resume only when the settings saved beside them (LM iterations, the kicks)
-    equal the run's; otherwise the rollouts are recomputed and the file rewritten."""
+    read back on resume only when the settings saved beside them (LM iterations, the
+    executions' starts, the kicks) equal the run's; otherwise the rollouts are recomputed
+    and the file rewritten."""
     from cio_jax.cli import train
     from cio_jax.execution import imitation
 

@@ -23,7 +23,7 @@ import pytest
 from cio_jax.checks import ConfigError
 from cio_jax.evaluation import evaluate
 from cio_jax.execution import execute, imitation
-from cio_jax.joint import coupling, outer, policy, regression, segments
+from cio_jax.joint import coupling, observation, outer, policy, regression, segments
 
 T = 10
 FOLLOW_TOL = 0.01  # m, median over segments and steps of |root(policy) − root(re-planning)|: 2× measured
@@ -144,6 +144,22 @@ def test_the_kicked_rollouts_in_task_chunks_equal_one_vmap(chunked_segments):
     key = jax.random.PRNGKey(3)
     kicks = imitation.random_kicks(key, 0.05, 1, segs.x.q.shape[0], np.float64)
     _assert_equal_rollouts(segs.kicked_rollouts(key), one_vmap(segs.x, segs.params, kicks[0]), 1e-9)
+
+
+def test_executions_start_at_the_tasks_own_start(chunked_segments):
+    """The phase's executions start where the task starts (`mpc.segment_start`: q_init, as a
+    test hands the policy its state), not at X̄'s first pose, which the optimiser's soft
+    initial condition moves (the biped's by up to 7 mm; here moved by hand by 1 cm): the
+    first pose and the first sensed state are the task's."""
+    segs, _, one_vmap = chunked_segments
+    ch, p, n = segs.setup.ch, segs.params, segs.x.q.shape[0]
+    moved = segs.x._replace(q=segs.x.q.at[:, 0, :3].add(0.01))
+    roll = one_vmap(moved, p, jnp.zeros((n, 2)))
+    task, ptask = p.cost.task, p.ptask
+    np.testing.assert_array_equal(np.asarray(roll.q[:, 0]), np.asarray(task.q_init))
+    s0 = jax.vmap(lambda q, r, v, f, g, h: observation.observe(ch, q, r, v, f, g, h))(
+        task.q_init, ptask.r_init, ptask.v_prev, ptask.f_prev, task.goal, task.heading)
+    np.testing.assert_allclose(np.asarray(roll.states[:, 0]), np.asarray(s0), atol=1e-12)
 
 
 @pytest.mark.slow  # 2 more rollout programs to compile: ~2 min cold on 2 cores

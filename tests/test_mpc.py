@@ -68,7 +68,7 @@ def test_policy_mode_executes_the_policy(case):
     pol = policy_lib.init(pconfig, jax.random.PRNGKey(0), ds, da, norm=norm)
     pol = pol._replace(net={**pol.net, "out": jax.tree.map(jnp.zeros_like, pol.net["out"])})
     run = jax.jit(lambda x: mpc.mpc_rollout(pinned, ch, econfig, weights, x, params, 2, policy=(pconfig, pol)))(x)
-    start = execute.ExecState(q=x.q[0], v_prev=params.ptask.v_prev, f_prev=params.ptask.f_prev, r=x.r[0])
+    start = mpc.segment_start(params)
     actions = jnp.tile(policy_lib.apply(pconfig, pol, jnp.zeros(ds)), (T, 1))
     ref = execute.replay(ch, econfig, weights, start, actions, task.goal, task.heading)
     np.testing.assert_allclose(run.q, ref.q, atol=1e-10)
@@ -88,7 +88,7 @@ def test_replanning_steers_back_from_a_kick(case):
     task = params.cost.task
     kick = _kick(ch, x, task)
     s_bar, a_bar = coupling.state_action(ch, x, params)
-    start = execute.ExecState(q=x.q[0], v_prev=params.ptask.v_prev, f_prev=params.ptask.f_prev, r=x.r[0])
+    start = mpc.segment_start(params)
     open_loop = execute.replay(ch, econfig, weights, start, a_bar, task.goal, task.heading, kick=kick).q
     closed = jax.jit(lambda x: mpc.mpc_rollout(pinned, ch, econfig, weights, x, params, 10, kick=kick).q)(x)
     final = lambda q: float(np.linalg.norm(evaluate.root_positions(ch, np.asarray(q)[None])[0, -1, :2]  # noqa: E731

@@ -86,10 +86,13 @@ def _imitate(setup, ecfg, state, config, seed: int, out_dir: pathlib.Path) -> tu
     t0 = time.perf_counter()
     segments = imitation.Segments(setup, state, ecfg, config)
     n = segments.own_cost.shape[0]
+    # the executions' starts: a cache of executions from other starts (before 2026-12-25,
+    # X̄'s first poses instead of the tasks' own) is not this run's data
+    starts = np.asarray(segments.params.cost.task.q_init)
     expert = _cached_rollouts(
         out_dir / "imitation_expert.npz", "re-planning's executions",
         f"re-planning acts on the {n} training segments ({config.iterations} LM iterations a control step)",
-        segments.rollouts, {"iterations": np.asarray(config.iterations)})
+        segments.rollouts, {"iterations": np.asarray(config.iterations), "starts": starts})
     key = jax.random.fold_in(jax.random.PRNGKey(seed), 3)
     sizes = imitation.kick_sizes(config)
     kicked = None if not config.kicked else _cached_rollouts(
@@ -97,7 +100,7 @@ def _imitate(setup, ecfg, state, config, seed: int, out_dir: pathlib.Path) -> tu
         f"re-planning acts from {config.kicked} starts per segment kicked by "
         f"{', '.join(f'{v:g}' for v in sorted(set(sizes)))} m/s",
         lambda: segments.kicked_rollouts(imitation.kicks_key(key)),
-        {"iterations": np.asarray(config.iterations),
+        {"iterations": np.asarray(config.iterations), "starts": starts,
          "kicks": np.asarray(imitation.random_kicks(imitation.kicks_key(key), sizes, config.kicked, n, segments.x.q.dtype))})
     walker = ch.spec.goal_space == "horizontal"
     rows = []

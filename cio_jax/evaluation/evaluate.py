@@ -27,7 +27,7 @@ from cio_jax.checks import at_least
 from cio_jax.cio import problem as problem_lib
 from cio_jax.cio import tasks as cio_tasks
 from cio_jax.cio.costs import CostWeights, TaskData
-from cio_jax.execution import execute
+from cio_jax.execution import execute, mpc
 from cio_jax.execution.hard_physics import MAX_SPEED
 from cio_jax.model import quaternion
 from cio_jax.model.character import Character
@@ -232,7 +232,7 @@ def step_time_ms(ch, pconfig, econfig, weights, pol, q0, goal, heading, n_memory
 
 
 class TrainingTaskCheck(NamedTuple):
-    """The training segments' own starts and goals, executed two ways for T steps:
+    """The training segments' own starts (the tasks', `mpc.segment_start`) and goals, executed for T steps:
     `policy` (the policy alone, as in the test rollouts) and `replay` (the optimised
     trajectory's own actions fed to the same T = 1 execution) and `feedback` (that replay
     in closed loop through the stored feedback gains: ā + a_s (s − s̄)). Distances in m
@@ -257,21 +257,21 @@ def training_task_check(setup, econfig, state) -> TrainingTaskCheck:
 
     ch, cfg = setup.ch, setup.config
     params = outer.task_params(setup, state, jax.random.PRNGKey(0), cfg.alpha)
-    tasks, ptask = params.cost.task, params.ptask
+    tasks = params.cost.task
     states, actions = jax.vmap(lambda xi, p: coupling.state_action(ch, xi, p), in_axes=(0, outer.PARAM_AXES))(
         state.x, params)
     T = cfg.horizon
 
-    def one(x, goal, heading, v_prev, f_prev, s_bar, acts, gains):
-        start = execute.ExecState(q=x.q[0], v_prev=v_prev, f_prev=f_prev, r=x.r[0])
+    def one(p, s_bar, acts, gains):
+        start, goal, heading = mpc.segment_start(p), p.cost.task.goal, p.cost.task.heading
         ro = execute.rollout(ch, cfg.policy, econfig, setup.weights, state.policy, start,
                              jnp.tile(goal, (T, 1)), jnp.full((T,), heading))
         rep = execute.replay(ch, econfig, setup.weights, start, acts, goal, heading)
         fb = execute.replay(ch, econfig, setup.weights, start, acts, goal, heading, feedback=(s_bar, gains))
         return ro.q, rep.q, fb.q
 
-    q_pol, q_rep, q_fb = jax.jit(jax.vmap(one))(state.x, tasks.goal, tasks.heading, ptask.v_prev, ptask.f_prev,
-                                                states, actions, state.gains)
+    q_pol, q_rep, q_fb = jax.jit(jax.vmap(one, in_axes=(outer.PARAM_AXES, 0, 0, 0)))(params, states, actions,
+                                                                                  state.gains)
     axes = 2 if ch.spec.goal_space == "horizontal" else 3
     roots = {k: root_positions(ch, np.asarray(q)) for k, q in
              (("x", state.x.q), ("policy", q_pol), ("replay", q_rep), ("feedback", q_fb))}

@@ -24,8 +24,9 @@ not hold the T = 1 execution, while re-planning at every control step does
    uncoupled labels are corrections the network cannot reach, §27), and the network is
    refitted (`epochs`) on all samples so far.
 
-Only the training segments' starts and goals are used (X̄'s starts, as cio-eval's
-`training_tasks`). Shapes: N segments, T steps, ds / da sizes of s / a; samples [M, ds/da].
+Only the training segments' starts and goals are used: every execution starts at the
+task's own start (`mpc.segment_start`, as cio-eval's `training_tasks` and its tests do), not
+at X̄'s first pose. Shapes: N segments, T steps, ds / da sizes of s / a; samples [M, ds/da].
 """
 
 from __future__ import annotations
@@ -167,9 +168,9 @@ class Segments:
 
 def policy_alone(setup: outer.Setup, econfig: execute.ExecConfig, xi, p, pconfig: policy_lib.PolicyConfig,
                  pol: policy_lib.Policy) -> jax.Array:
-    """One segment driven by the policy alone (T = 1 execution, no re-plans) from its start
-    (X̄'s first pose, the task's incoming velocity and forces): poses [S, nq]."""
-    start = execute.ExecState(q=xi.q[0], v_prev=p.ptask.v_prev, f_prev=p.ptask.f_prev, r=xi.r[0])
+    """One segment driven by the policy alone (T = 1 execution, no re-plans) from the
+    task's own start (`mpc.segment_start`): poses [S, nq]."""
+    start = mpc.segment_start(p)
     T, task = xi.q.shape[0] - 1, p.cost.task
     return execute.rollout(setup.ch, pconfig, econfig, setup.weights, pol, start,
                            jnp.tile(task.goal, (T, 1)), jnp.full((T,), task.heading)).q

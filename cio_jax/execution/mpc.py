@@ -32,11 +32,20 @@ class MPCRollout(NamedTuple):
     cost: jax.Array  # [T] the re-plan's cost, coupling left out (a label from a re-plan that blew up is not data)
 
 
+def segment_start(params: coupling.CouplingParams) -> execute.ExecState:
+    """Where a segment's executions start: the task's own start (pose q_init, incoming
+    velocity and forces, memory), the state a test or a user hands the policy. X̄'s first
+    pose is not it: the soft initial condition lets the optimiser move it (the biped's by up
+    to 7 mm, enough to change a narrow policy's outcome: docs/experiments.md §45)."""
+    task, ptask = params.cost.task, params.ptask
+    return execute.ExecState(q=task.q_init, v_prev=ptask.v_prev, f_prev=ptask.f_prev, r=ptask.r_init)
+
+
 def mpc_rollout(pinned: solver.BandedLeastSquares, ch: Character, econfig: execute.ExecConfig, weights,
                 x: Trajectory, params: coupling.CouplingParams, iterations: int, kick=None,
                 policy=None, alpha=None) -> MPCRollout:
     """Re-planning at every control step (an MPC upper bound of feedback): from the
-    executed state of step t, the rest of the segment is re-optimised (`iterations` LM
+    executed state of step t (from the task's own start, `segment_start`), the rest of the segment is re-optimised (`iterations` LM
     iterations, warm-started from the previous plan) and its first action executed by the
     T = 1 step. `kick = (step k ≥ 1, Δv [nv])` adds Δv to the incoming velocity at step k.
 
@@ -48,7 +57,7 @@ def mpc_rollout(pinned: solver.BandedLeastSquares, ch: Character, econfig: execu
     S = x.q.shape[0]
     T = S - 1
     goal, heading = params.cost.task.goal, params.cost.task.heading
-    start = execute.ExecState(q=x.q[0], v_prev=params.ptask.v_prev, f_prev=params.ptask.f_prev, r=x.r[0])
+    start = segment_start(params)
     coupled = policy is not None and alpha is not None
     problem = replanning.coupled_problem(pinned, ch, policy[0]) if coupled else pinned
     kick_step, kick_v = (jnp.asarray(-1), jnp.zeros(ch.nv, x.q.dtype)) if kick is None else kick
@@ -74,4 +83,4 @@ def mpc_rollout(pinned: solver.BandedLeastSquares, ch: Character, econfig: execu
         return (nxt, st.x, executed), (nxt.q, s, label, cost)
 
     _, (qs, states, labels, cost) = jax.lax.scan(body, (start, x, x), jnp.arange(T))
-    return MPCRollout(q=jnp.concatenate([x.q[:1], qs]), states=states, labels=labels, cost=cost)
+    return MPCRollout(q=jnp.concatenate([start.q[None], qs]), states=states, labels=labels, cost=cost)

@@ -2,9 +2,11 @@
 # Sized for the 30-minute budget on 2 CPU cores: N = 16 segments, 250 outer steps of
 # 2 LM iterations (125 of plain CIO = 250 LM iterations, as cio-optimize, then 125 joint).
 # Measured alone (experiments §43-44): 250 steps 177 s, the imitation phase 811-856 s; the
-# compile from an empty cache 61 s (§39): about 19 min in all.
-n_trials: 4
-n_branches: 3
+# compile from an empty cache 61 s (§39): about 19 min in all (§45's slower machine: 33 min).
+# Every segment a trial from rest (§45, seed 0, against 4 x 4 and 8 x 2 at the same N): the policy
+# alone 15 / 16 own goals, 0 falls (4 x 4: 12, 2 falls); random goals from rest 22 % (5 %).
+n_trials: 16
+n_branches: 0
 outer_iterations: 250
 outer:
   warmup: 125

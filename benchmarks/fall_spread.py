@@ -85,7 +85,7 @@ def spread(setup, ecfg, state, params, sigmas, seeds: int, fall_ratio: float = 0
         out = run(x, params, imitation.random_kicks(jax.random.fold_in(jax.random.PRNGKey(0), i), sigma, draws, n, x.q.dtype))
         q = np.asarray(out if actor == "policy" else out.q)
         root = np.asarray(evaluate.root_positions(ch, jnp.asarray(q)))  # [draws, N, S, 3]
-        fell = (root[..., 2].min(axis=-1) / ch.standing_height) < fall_ratio  # [draws, N]
+        fell = evaluate.fell(ch, root, fall_ratio)  # [draws, N]
         dist = np.linalg.norm(root[:, :, -1, :2] - goals[None, :, :2], axis=-1)
         reached = dist <= success_radius  # as cio-eval's success: a fall may still end there
         total = draws * n

@@ -76,6 +76,7 @@ def main():
     axes = 2 if horizontal else 3
 
     def final_distance(offsets, noise, heading_offsets=None):
+        """The final distances [n] to the goals at `offsets` [n, 3] from the start, and the falls [n]."""
         n = len(offsets)
         q = np.tile(q0, (n, 1))
         q[:, joints] += noise * rng.standard_normal((n, joints.size))
@@ -86,25 +87,21 @@ def main():
         ro = rollout(state.policy, setup.weights, jnp.asarray(q), jnp.asarray(np.repeat(goal[:, None], steps, 1)),
                      jnp.asarray(np.repeat(heading[:, None], steps, 1)))
         roots = evaluate.root_positions(ch, np.asarray(ro.q))
-        if horizontal:  # walkers: the falls, as cio-eval counts them
-            falls.append(roots[..., 2].min(axis=1) / ch.standing_height < 0.7)
-        return np.linalg.norm(roots[:, -1, :axes] - goal[:, :axes], axis=1)
+        return np.linalg.norm(roots[:, -1, :axes] - goal[:, :axes], axis=1), evaluate.fell(ch, roots)
 
-    falls = []  # the last call's falls are falls[-1]
-
-    def summary(d):
+    def summary(d, fell):
         return {"n": int(d.size), "diverged": int((~np.isfinite(d)).sum()),
                 "final_distance_median": evaluate.finite_median(d), "success_rate": float(np.mean(d <= args.radius)),
-                "fall_rate": float(np.mean(falls[-1])) if horizontal else None}
+                "fall_rate": float(np.mean(fell)) if horizontal else None}
 
-    own = final_distance(trial_dirs, 0.0, trial_heading_offsets) <= args.radius  # [trials]: its own goal reached
+    own = final_distance(trial_dirs, 0.0, trial_heading_offsets)[0] <= args.radius  # [trials]: its own goal reached
     rows = []
     for noise in args.joint_noise:
         for deg in args.offsets:
-            d = final_distance(rotated(np.tile(trial_dirs, (args.repeats, 1)), np.deg2rad(deg), rng), noise,
-                               np.tile(trial_heading_offsets, args.repeats))
+            d, fell = final_distance(rotated(np.tile(trial_dirs, (args.repeats, 1)), np.deg2rad(deg), rng), noise,
+                                     np.tile(trial_heading_offsets, args.repeats))
             around = (d.reshape(args.repeats, -1) <= args.radius)[:, own]
-            rows.append({"joint_noise": noise, "offset_deg": deg, **summary(d),
+            rows.append({"joint_noise": noise, "offset_deg": deg, **summary(d, fell),
                          "success_rate_around_reached": float(around.mean()) if own.any() else None})
             print(f"joint noise {noise:.2f} rad, {deg:5.1f}° from a trial goal: final distance median "
                   f"{rows[-1]['final_distance_median']:.3f} m, within {args.radius} m {rows[-1]['success_rate']:.2f}"
@@ -115,8 +112,7 @@ def main():
     if horizontal:
         v[:, 2] = 0.0
     v *= cfg.distance / np.linalg.norm(v, axis=1, keepdims=True)
-    d = final_distance(v, 0.0)
-    random_row = summary(d)
+    random_row = summary(*final_distance(v, 0.0))
     print(f"random goals: final distance median {random_row['final_distance_median']:.3f} m, within "
           f"{args.radius} m {random_row['success_rate']:.2f}"
           + (f", falls {random_row['fall_rate']:.2f}" if horizontal else ""), flush=True)

@@ -157,7 +157,7 @@ def main():
         out = {}
         for name, kicks in cases.items():
             root = np.asarray(evaluate.root_positions(ch, kicked_policy(x, params, kicks, pol)))
-            fell = (root[..., 2].min(axis=-1) / ch.standing_height) < 0.7
+            fell = evaluate.fell(ch, root)
             dist = np.linalg.norm(root[:, :, -1, :2] - goals[None, :, :2], axis=-1)
             out[name] = {"falls": int(fell.sum()), "executions": int(fell.size), "reached": int((dist <= 0.2).sum())}
         return out

@@ -50,9 +50,7 @@ reference = jnp.asarray(ch.reference_qpos)
 
 def fell(states):
     """[R] bool: the root dropped below cio-eval's fall ratio at some step (False for swimmers)."""
-    if ch.spec.goal_space != "horizontal":
-        return np.zeros(np.shape(states.q)[0], bool)
-    return evaluate.root_positions(ch, np.asarray(states.q))[..., 2].min(axis=1) / ch.standing_height < 0.7
+    return evaluate.fell(ch, evaluate.root_positions(ch, np.asarray(states.q)))
 
 
 def legs(states, goals):

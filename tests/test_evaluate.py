@@ -107,3 +107,15 @@ def test_diverged_rollouts(swimmer):
     q[2, 4:, 9] += 1e38  # finite, astronomically large (cio-eval's curve saw 2.8e38 rad)
     q[3, 5, 7] = np.nan
     np.testing.assert_array_equal(evaluate.diverged(swimmer, q), [False, False, True, True])
+
+
+def test_falls_are_a_walkers_root_below_the_fall_ratio(biped, swimmer):
+    """`evaluate.fell`, as every fall count uses it: a walker fell when its lowest root
+    height is below 0.7 × its standing height at some step; a swimmer never falls."""
+    h = biped.standing_height
+    roots = np.zeros((3, 4, 3))
+    roots[..., 2] = h
+    roots[1, 2, 2] = 0.69 * h  # one step below the ratio
+    roots[2, :, 2] = 0.71 * h  # low, never below it
+    np.testing.assert_array_equal(evaluate.fell(biped, roots), [False, True, False])
+    np.testing.assert_array_equal(evaluate.fell(swimmer, roots), [False, False, False])

@@ -111,7 +111,7 @@ def _imitate(setup, ecfg, state, config, seed: int, out_dir: pathlib.Path) -> tu
         final = evaluate.goal_distance(ch, roots[:, -1], segments.params.cost.task.goal)
         row = {"stage": stage.name, "within_0.2m": float(np.mean(final <= 0.2)),
                "final_distance_median": float(np.median(final)),
-               "fall_rate": float(np.mean(roots[..., 2].min(axis=1) / ch.standing_height < 0.7)) if walker else None,
+               "fall_rate": float(np.mean(evaluate.fell(ch, roots))) if walker else None,
                "labels_kept": stage.labels_kept, "samples": stage.n_samples,
                "train_error": None if np.isnan(stage.train_error) else stage.train_error,
                "elapsed_s": time.perf_counter() - t0}

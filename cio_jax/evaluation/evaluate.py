@@ -124,8 +124,20 @@ def goal_distance(ch: Character, root, goal) -> np.ndarray:
     return np.linalg.norm(np.asarray(root)[:, :axes] - np.asarray(goal)[:, :axes], axis=1)
 
 
+FALL_RATIO = 0.7  # a walker fell when its root dropped below this fraction of its standing height
+
+
+def fell(ch: Character, roots, fall_ratio: float = FALL_RATIO) -> np.ndarray:
+    """[...] bool from root positions [..., S, 3]: the root dropped below `fall_ratio` × the
+    standing height at some step (always False for characters without ground)."""
+    roots = np.asarray(roots)
+    if ch.spec.goal_space != "horizontal":
+        return np.zeros(roots.shape[:-2], bool)
+    return roots[..., 2].min(axis=-1) / ch.standing_height < fall_ratio
+
+
 def rollout_metrics(ch: Character, ro: execute.Rollout, cases: TestCases, success_radius: float = 0.2,
-                    fall_ratio: float = 0.7) -> RolloutMetrics:
+                    fall_ratio: float = FALL_RATIO) -> RolloutMetrics:
     root = root_positions(ch, ro.q)
     dist = goal_distance(ch, root[:, -1], cases.goals[:, -1])
     rf = np.sqrt(np.mean(np.asarray(ro.info.root_force_ratio) ** 2, axis=1))

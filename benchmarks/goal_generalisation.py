@@ -1,7 +1,7 @@
 """How far from its training goals does a trained policy still reach its goal?
 
 From the reference pose at rest (like a trial; optionally with cio-eval's joint noise),
-the policy alone drives the character for one horizon T (or `--steps`) toward goals at an angle
+the policy alone drives the character for one horizon T toward goals at an angle
 `--offsets` (degrees) from its own trials' goal directions (each trial goal, as of the
 checkpoint's last step if `outer.goal_sweep` turned it, rotated about a random axis
 perpendicular to it, same distance), and toward uniformly random goals.
@@ -48,8 +48,6 @@ def main():
     ap.add_argument("--joint-noise", type=float, nargs="+", default=[0.0, 0.02])
     ap.add_argument("--radius", type=float, default=0.2)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--steps", type=int, default=None,
-                    help="control steps per rollout (default: the horizon T); more: does it stay at the goal?")
     args = ap.parse_args()
 
     cfg, setup, ecfg, state, _ = run_analysis.load(args)  # JAX configured before it is imported
@@ -62,7 +60,6 @@ def main():
     ch, ocfg = setup.ch, setup.config
     horizontal = ch.spec.goal_space == "horizontal"
     T = ocfg.horizon
-    steps = args.steps or T
     q0 = np.asarray(ch.reference_qpos)
     start = evaluate.root_positions(ch, q0[None, None])[0, 0]
     # the trials: the root segments (they start from the reference pose); goal = start + offset,
@@ -84,8 +81,8 @@ def main():
         heading = np.arctan2(offsets[:, 1], offsets[:, 0]) if horizontal else np.zeros(n)
         if horizontal and heading_offsets is not None:  # a turned trial goal keeps its heading offset
             heading = heading + heading_offsets
-        ro = rollout(state.policy, setup.weights, jnp.asarray(q), jnp.asarray(np.repeat(goal[:, None], steps, 1)),
-                     jnp.asarray(np.repeat(heading[:, None], steps, 1)))
+        ro = rollout(state.policy, setup.weights, jnp.asarray(q), jnp.asarray(np.repeat(goal[:, None], T, 1)),
+                     jnp.asarray(np.repeat(heading[:, None], T, 1)))
         roots = evaluate.root_positions(ch, np.asarray(ro.q))
         return np.linalg.norm(roots[:, -1, :axes] - goal[:, :axes], axis=1), evaluate.fell(ch, roots)
 
@@ -117,7 +114,7 @@ def main():
           f"{args.radius} m {random_row['success_rate']:.2f}"
           + (f", falls {random_row['fall_rate']:.2f}" if horizontal else ""), flush=True)
     result = {"checkpoint": args.checkpoint, "n_trials": int(len(trial)), "own_goals_reached": int(own.sum()),
-              "horizon": T, "steps": steps, "radius": args.radius,
+              "horizon": T, "radius": args.radius,
               "offsets": rows, "random_goals": random_row}
     run_analysis.write(args, "goal_generalisation.json", result)
 
